@@ -131,14 +131,17 @@ class SessionRecorder:
     async def arecord_decision(self, decision: Decision) -> None:
         await asyncio.to_thread(self.record_decision, decision)
 
-    def close(self, status: str, **counters: int) -> None:
-        """Finish the manifest; safe to call twice (the last status wins)."""
+    def close(self, status: str, failure: str | None = None, **counters: int) -> None:
+        """Finish the manifest (``failure``: why the run failed); safe to call twice (the
+        last status wins)."""
         self._counters.update(counters)
         self._manifest.update(
             ended_at=dt.datetime.now(dt.timezone.utc).isoformat(),
             status=status,
             counters=dict(sorted(self._counters.items())),
         )
+        if failure is not None:
+            self._manifest["failure"] = failure
         with self._lock:
             if not self._decisions.closed:
                 self._decisions.close()

@@ -149,6 +149,11 @@ def render_report(root: Path) -> str:
         f"<div class='meta'>{_e(manifest.get('command', '?'))} · started "
         f"{_e(_when(manifest.get('started_at')))} · ended {_e(_when(manifest.get('ended_at')))}"
         f" · status {_e(manifest.get('status', '?'))}</div>",
+        *(
+            [f"<p class='failure'>the run failed: {_e(manifest['failure'])}</p>"]
+            if manifest.get("failure")
+            else []
+        ),
         "<table class='summary'><tr><th>events</th><th>decisions</th>"
         + "".join(f"<th>{_e(s)}</th>" for s in sorted(statuses))
         + "<th>verified</th></tr>",

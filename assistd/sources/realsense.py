@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import dataclasses
 import enum
+import sqlite3
 import threading
 import time
 from collections.abc import Callable
@@ -65,6 +66,8 @@ class _Stream:
     serial: str
     to_bgr: Callable[[Any], ColorImage]
     playback: Any | None
+    recorded_frames: int | None = None
+    """Colour frames the recording holds (a .db3's own index), None when unknown."""
 
 
 class RealSenseSource:
@@ -166,6 +169,7 @@ class RealSenseSource:
             raise SourceError(f"{self}: stopped")
         timeout = self._config.frame_timeout_s
         if why is _Wait.END:
+            self._check_complete(stream)
             raise EndOfStream(f"{self}: end of recording after {self._frames_read} frames")
         if self.is_recording:
             raise FrameTimeout(f"{self}: no frame within {timeout:g} s")
@@ -175,6 +179,18 @@ class RealSenseSource:
         if not present or self._late >= _TIMEOUTS_BEFORE_RECONNECT:
             reason = "camera disappeared" if not present else "repeated frame timeouts"
             await self._drop(stream, reason)
+
+    def _check_complete(self, stream: _Stream) -> None:
+        """Playback that ends short of the file's own frame count was cut off: the SDK reports
+        a file truncated or damaged while it plays as a plain end of stream (measured), which
+        would pass a broken recording off as a shorter one."""
+        expected = stream.recorded_frames
+        if expected is None or self._frames_read >= expected - max(3, expected // 50):
+            return
+        raise RecordingError(
+            f"{self._recording_path()}: playback ended after {self._frames_read} of the "
+            f"{expected} frames the recording holds: the file is truncated or damaged"
+        )
 
     async def _device_failed(self, stream: _Stream, exc: RuntimeError) -> None:
         if self.is_recording:
@@ -345,7 +361,9 @@ def _open_recording(config: RecordingCamera) -> _Stream:
         raise RecordingError(_unplayable(path, exc)) from exc
     try:
         _resume_in_background(playback, path)
-        return _describe(pipeline, profile, path.name, playback=playback)
+        stream = _describe(pipeline, profile, path.name, playback=playback)
+        stream.recorded_frames = _recorded_frame_count(path)
+        return stream
     except (RuntimeError, RecordingError) as exc:
         with contextlib.suppress(RuntimeError):
             pipeline.stop()
@@ -395,6 +413,24 @@ def _unplayable(path: Path, exc: RuntimeError) -> str:
         f"{path}: recording has no colour + z16 depth pair to play (it holds: "
         f"{', '.join(streams) or 'no video streams'}): {exc}"
     )
+
+
+def _recorded_frame_count(path: Path) -> int | None:
+    """How many colour images a .db3 (rosbag2: SQLite) holds, from its message index; None
+    for a .bag or a file SQLite cannot read (playback then reports what it can)."""
+    if path.suffix.lower() != ".db3":
+        return None
+    query = (
+        "SELECT COUNT(*) FROM messages JOIN topics ON messages.topic_id = topics.id "
+        "WHERE topics.name LIKE '%/Color\\_%/image/data%' ESCAPE '\\'"
+    )
+    try:
+        uri = path.resolve().as_uri() + "?mode=ro"
+        with contextlib.closing(sqlite3.connect(uri, uri=True)) as db:
+            (count,) = db.execute(query).fetchone()
+    except sqlite3.Error:
+        return None
+    return int(count) or None
 
 
 def _recorded_streams(path: Path) -> list[str]:
