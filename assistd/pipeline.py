@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
+from assistd.allocator import return_freed_buffers
 from assistd.channels import Channel, Overflow
 from assistd.config import Config, RecordingCamera, SimCamera
 from assistd.errors import ArmError, ConfigError, RecordingError
@@ -206,6 +207,7 @@ class Pipeline:
         )
 
     async def run(self) -> int:
+        return_freed_buffers()  # a daemon's RSS must not creep up (see assistd.allocator)
         code = await self.supervisor.run()
         return int(code)
 
@@ -577,10 +579,11 @@ async def _stop_after(supervisor: Supervisor, seconds: float) -> None:
 
 async def _close_session(pipeline: Pipeline) -> None:
     assert pipeline.session is not None
-    status = "failed" if pipeline.supervisor.failure else "completed"
+    failure = pipeline.supervisor.failure
     await asyncio.to_thread(
         pipeline.session.close,
-        status,
+        "failed" if failure else "completed",
+        failure,
         frames=pipeline.stats.frames,
         frames_dropped=pipeline.frames.stats.dropped,
         events=len(pipeline.event_records),
