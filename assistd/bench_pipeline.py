@@ -161,10 +161,9 @@ class EventTimes:
     """The monitor returned the snapshot (in its worker thread)."""
     received: float | None = None
     """The controller took it from the events channel."""
-    parsed: float | None = None
-    """Parse and payload done; the event directory is being written."""
     planning: float | None = None
-    """The event directory is written; the planner was asked."""
+    """Parse and payload done, the planner was asked (the event directory is written
+    meanwhile)."""
     planned: float | None = None
     """The planner answered."""
     acting: float | None = None
@@ -255,14 +254,13 @@ class CountingPlanner:
 
 
 class TimedSink:
-    """The controller's event sink, marking when parsing and planning are done."""
+    """The controller's event sink, marking when the planner has answered."""
 
     def __init__(self, inner: EventSink, timeline: Timeline) -> None:
         self.inner = inner
         self.timeline = timeline
 
     async def event(self, event: Event, payload: PlannerPayload) -> None:
-        self.timeline.mark(event.event_id, "parsed")
         await self.inner.event(event, payload)
 
     async def plan(self, event_id: str, result: PlanResult) -> None:
@@ -515,7 +513,6 @@ async def _pipeline_run(
     stage_marks = [
         "emitted",
         "received",
-        "parsed",
         "planning",
         "planned",
         "acting",
@@ -524,7 +521,6 @@ async def _pipeline_run(
     stage_names = [
         "to_controller",
         "parse_payload",
-        "event_dir",
         "plan",
         "recheck",
         "ground_to_command",

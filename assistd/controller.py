@@ -12,8 +12,9 @@ For each snapshot the monitor emits::
 also waits for the next event: a person who starts (and finishes) a new interaction makes the
 pending plan stale, it is dropped — recorded as such, never executed — and the new event is
 planned instead. A plan that does come back is re-checked against a fresh observation just
-before the arm moves: if any object the plan names has moved or gone, or a person is in the
-middle of an interaction, it is stale too.
+before the arm moves: if any object the plan names has moved or gone
+(:mod:`assistd.perception.still_there`), or a person is in the middle of an interaction, it is
+stale too.
 
 Every snapshot gets exactly one :class:`~assistd.types.Decision` in ``decisions.jsonl``, whatever
 fails on the way (a parse error, a planner that cannot be reached, an arm that does not answer):
@@ -25,7 +26,6 @@ robot phase, FAILED during it, the reason starting "interrupted".
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,6 +34,7 @@ from typing import Any, Protocol
 from assistd.channels import Channel
 from assistd.errors import AssistdError, ChannelClosed
 from assistd.logs import get_logger
+from assistd.perception.still_there import moved_since
 from assistd.planning.base import Mode, Planner, PlannerPayload, PlanRequest, PlanResult
 from assistd.types import (
     Decision,
@@ -135,19 +136,6 @@ def referenced_ids(plan: Plan) -> set[int]:
     return ids
 
 
-def moved_objects(before: ObjectMap, after: ObjectMap, ids: set[int], tolerance_m: float) -> str:
-    """Why ``after`` no longer supports a plan made on ``before``, or "" when it does: an object
-    the plan names has gone or moved. Other objects may come and go (segmentation of a busy
-    table is not perfectly stable); grounding checks clearance against the fresh map anyway."""
-    for object_id in sorted(ids):
-        if object_id not in after:
-            return f"object {object_id} is no longer where the plan saw it"
-        a, b = before[object_id].centroid_cam, after[object_id].centroid_cam
-        if math.dist(a, b) > tolerance_m:
-            return f"object {object_id} moved {1000 * math.dist(a, b):.0f} mm since I+"
-    return ""
-
-
 def is_unreachable(result: PlanResult) -> bool:
     """The model could not be reached at all: every call failed before any HTTP answer."""
     return bool(result.calls) and all(c.status is None for c in result.calls)
@@ -170,7 +158,6 @@ class Controller:
         fallback: Planner | None = None,
         on_decision: Callable[[Decision], None] = lambda d: None,
         on_phase: Callable[[str], None] = lambda p: None,
-        recheck_tolerance_m: float = 0.01,
         busy_timeout_s: float = 30.0,
     ) -> None:
         self.events = events
@@ -186,7 +173,6 @@ class Controller:
         self.sink = sink or NullSink()
         self.on_decision = on_decision
         self.on_phase = on_phase
-        self.recheck_tolerance_m = recheck_tolerance_m
         self.busy_timeout_s = busy_timeout_s
         self.stats = ControllerStats()
         self.planner_status = "unknown"
@@ -244,9 +230,15 @@ class Controller:
                 snapshot.event_id, DecisionStatus.REJECTED, started, reason=f"parse: {exc}"
             )
             return None
-        await self.sink.event(event, payload)
-
-        result, newer = await self._plan_or_newer(event, payload)
+        # The event directory is written while the planner works: the model need not wait
+        # for the disk, and nothing is recorded about the plan before the event is on disk.
+        writing = asyncio.create_task(
+            self.sink.event(event, payload), name=f"write {snapshot.event_id}"
+        )
+        try:
+            result, newer = await self._plan_or_newer(event, payload)
+        finally:
+            await asyncio.shield(writing)
         if newer is not None:
             self.stats.stale_in_flight += 1
             log_.info("plan stale: a new event arrived while planning", newer=newer.event_id)
@@ -347,7 +339,11 @@ class Controller:
                 )
                 return await self.fallback.plan(request)
         elif result.calls:
-            self.planner_status = "ok"
+            answered = [c.status for c in result.calls if c.status is not None]
+            if any(200 <= status < 300 for status in answered):
+                self.planner_status = "ok"
+            else:  # the server is up but failing (a 500, a 503 while a model loads, a 401)
+                self.planner_status = f"failing: HTTP {answered[-1]}"
         return result
 
     async def _recheck(self, event: Event, plan: Plan) -> str:
@@ -362,11 +358,9 @@ class Controller:
             return "a new event arrived before the arm moved"
         frame = self.latest_frame()
         if frame is None or frame.frame_number == event.snapshot.post.frame_number:
-            return ""  # no newer frame than I⁺: the plan's own map is the fresh parse
-        fresh = await asyncio.to_thread(self.parser.parse, frame, event.object_map)
-        return moved_objects(
-            event.object_map, fresh, referenced_ids(plan), self.recheck_tolerance_m
-        )
+            return ""  # no newer frame than I⁺
+        # A depth comparison over the named objects' footprints, not a second parse.
+        return moved_since(event.snapshot.post, frame, event.object_map, referenced_ids(plan))
 
     async def _act(self, event: Event, plan: Plan) -> ActResult:
         self.on_phase("executing")

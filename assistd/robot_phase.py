@@ -13,6 +13,7 @@ import asyncio
 import itertools
 
 import numpy as np
+import numpy.typing as npt
 
 from assistd.config import Config
 from assistd.controller import ActResult, Parser
@@ -117,7 +118,9 @@ class RobotPhase:
             seen.append((frame, fresh))
             return fresh
 
-        self._watch_from(self.tap.latest() or event.snapshot.post, grounder, plan, objects)
+        baseline = self.tap.latest() or event.snapshot.post
+        corridor = await asyncio.to_thread(self._corridor, grounder, plan, objects)
+        self.watch.begin(baseline, corridor)
         step = ControllerStep(
             grounder, self.executor, verifier, observe, max_retries=self.config.arm.max_retries
         )
@@ -136,7 +139,7 @@ class RobotPhase:
     async def _dry_run(self, grounder: Grounder, plan: Plan, objects: ObjectMap) -> ActResult:
         """``arm.kind = "none"``: ground (every check runs) and log the motions, move nothing."""
         try:
-            grounded = grounder.ground(plan, objects)
+            grounded = await asyncio.to_thread(grounder.ground, plan, objects)
         except GroundingError as exc:
             outcome = Outcome(verified=False, attempts=0, failure="Grounding", detail=exc.reason)
             return ActResult(outcome, dry_run=True)
@@ -145,13 +148,16 @@ class RobotPhase:
         outcome = Outcome(verified=False, attempts=0, detail=detail)
         return ActResult(outcome, steps=[report.to_json()], dry_run=True)
 
-    def _watch_from(self, frame: Frame, grounder: Grounder, plan: Plan, objects: ObjectMap) -> None:
+    def _corridor(
+        self, grounder: Grounder, plan: Plan, objects: ObjectMap
+    ) -> npt.NDArray[np.bool_] | None:
+        """Where the arm will be in the image along the plan; None when the plan does not
+        ground (the robot phase then refuses it before anything moves)."""
         try:
             grounded = grounder.ground(plan, objects)
         except GroundingError:
-            self.watch.begin(frame, None)  # the step will refuse the plan before anything moves
-            return
+            return None
         T_camera_base = np.linalg.inv(self.calibration.T_base_camera).astype(np.float64)
         settings = self.arm.settings if isinstance(self.arm, MyCobotArm) else MyCobotSettings()
-        corridor = corridor_mask(frame.intrinsics, T_camera_base, arm_chains_m(grounded, settings))
-        self.watch.begin(frame, corridor)
+        chains = arm_chains_m(grounded, settings)
+        return corridor_mask(grounder.geometry.intrinsics, T_camera_base, chains)

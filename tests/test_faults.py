@@ -110,8 +110,9 @@ async def test_a_model_that_times_out_fails_or_babbles_gets_rejections_and_monit
     assert [d.planner_calls for d in decisions] == [2, 2, 2, 1]
     assert vlm.calls == len(script)
     # A server that accepts the connection and never answers is as good as unreachable; one
-    # that answers again is reported so.
-    assert statuses[0] == "unreachable" and statuses[-1] == "ok", statuses
+    # that answers 500 is up but failing; one that answers again is reported so.
+    assert statuses[:2] == ["unreachable", "failing: HTTP 500"], statuses
+    assert statuses[-1] == "ok", statuses
     # Nothing moved: a rejected decision never reaches the robot phase.
     assert not list((tmp_path / "s" / "events").glob("*/execution.json"))
 
@@ -249,9 +250,12 @@ async def test_a_fatal_camera_error_mid_motion_stops_the_daemon_with_a_clear_mes
     assert_stopped_since(arm.emulator, marks["received"])
 
 
-async def test_a_recording_truncated_while_it_plays_ends_the_run_cleanly(tmp_path: Path) -> None:
+async def test_a_recording_truncated_while_it_plays_is_reported_as_damaged(
+    tmp_path: Path,
+) -> None:
     # What the RealSense SDK really does when the file goes away under it: playback just ends
-    # early (EndOfStream), as if the recording were shorter; the session is complete.
+    # early, as if the recording were shorter. The source compares what it played with the
+    # file's own frame index and says the file is damaged; the session is still complete.
     recording = tmp_path / "ten_seconds.db3"
     write_recording(recording, make_frames(300, 64, 48, depth_value=800), fps=30)
     size = recording.stat().st_size
@@ -267,11 +271,26 @@ async def test_a_recording_truncated_while_it_plays_ends_the_run_cleanly(tmp_pat
             fh.truncate(size // 3)
 
     pipeline, code = await run_loop(config, tmp_path / "s", inject=truncate, timeout_s=30)
-    assert code == 0 and pipeline.supervisor.stop_reason == "all stages finished"
+    assert code == 1
+    failure = pipeline.supervisor.failure or ""
+    assert "of the 300 frames the recording holds: the file is truncated or damaged" in failure
     assert 30 <= pipeline.stats.frames < 300
-    assert check_session(tmp_path / "s") == []  # random pixels: no events, nothing to decide
+    # Random pixels: no events, nothing to decide; the session says why the run failed.
+    assert check_session(tmp_path / "s", status="failed") == []
     manifest = SessionReader(tmp_path / "s").manifest
     assert manifest["counters"]["frames"] == pipeline.stats.frames
+    assert manifest["failure"] == failure
+    assert "the file is truncated or damaged" in (tmp_path / "s" / "report.html").read_text()
+
+
+async def test_a_whole_recording_ends_cleanly(tmp_path: Path) -> None:
+    recording = tmp_path / "one_second.db3"
+    write_recording(recording, make_frames(30, 64, 48, depth_value=800), fps=30)
+    config = tmp_path / "replay.toml"
+    config.write_text(f"[camera]\nkind = 'recording'\npath = '{recording}'\n")
+    pipeline, code = await run_loop(config, tmp_path / "s", timeout_s=30)
+    assert code == 0 and pipeline.supervisor.stop_reason == "all stages finished"
+    assert pipeline.stats.frames == 30
 
 
 # --- the serial port -------------------------------------------------------------------------

@@ -16,7 +16,6 @@ of the table and crosses watched image area on its way in, which is when the arm
 
 from __future__ import annotations
 
-import itertools
 import threading
 from collections.abc import Sequence
 
@@ -36,22 +35,27 @@ def corridor_mask(
     chains_m: Sequence[Sequence[Point3]],
     *,
     radius_m: float = 0.06,
-    step_m: float = 0.01,
 ) -> npt.NDArray[np.bool_]:
     """Pixels covered by the stick figures ``chains_m`` (each a polyline of points in the base
-    frame, metres: the arm's joint origins at one configuration) drawn ``radius_m`` thick."""
+    frame, metres: the arm's joint origins at one configuration) drawn ``radius_m`` thick.
+
+    A straight link projects to a straight segment, so each is one thick line, as wide as the
+    link's nearer end makes it (the conservative side), with a disc at every joint."""
     mask = np.zeros((intrinsics.height, intrinsics.width), np.uint8)
+    rotation, translation = T_camera_base[:3, :3], T_camera_base[:3, 3]
     for chain in chains_m:
-        points = [np.asarray(p, np.float64) for p in chain]
-        for a, b in itertools.pairwise(points):
-            n = max(2, int(np.linalg.norm(b - a) / step_m) + 1)
-            for point in np.linspace(a, b, n):
-                cam = T_camera_base[:3, :3] @ point + T_camera_base[:3, 3]
-                if cam[2] <= 0.05:
-                    continue
-                u, v = intrinsics.project(*cam)
-                r = max(2, round(intrinsics.fx * radius_m / cam[2]))
-                cv2.circle(mask, (round(u), round(v)), r, 1, thickness=-1)
+        cam = np.asarray(chain, np.float64).reshape(-1, 3) @ rotation.T + translation
+        ahead = cam[:, 2] > 0.05  # behind or at the lens: not in the image
+        z = np.where(ahead, cam[:, 2], 1.0)
+        uv = np.rint(cam[:, :2] / z[:, None] * (intrinsics.fx, intrinsics.fy))
+        uv += np.rint((intrinsics.ppx, intrinsics.ppy))
+        radius = np.maximum(2, np.rint(intrinsics.fx * radius_m / z)).astype(int)
+        pixels = [(int(u), int(v)) for u, v in uv]
+        for i in np.flatnonzero(ahead):
+            cv2.circle(mask, pixels[i], int(radius[i]), 1, thickness=-1)
+            if i + 1 < len(pixels) and ahead[i + 1]:
+                width = 2 * int(max(radius[i], radius[i + 1])) + 1
+                cv2.line(mask, pixels[i], pixels[i + 1], 1, thickness=width)
     return mask.astype(bool)
 
 

@@ -12,7 +12,8 @@ it was planned on. What it plugs in:
     (default: :meth:`~assistd.execution.primitives.Primitives.recover` — open the gripper and
     retreat to the observation pose, under the same watch for people).
 
-The whole plan is grounded first (a plan that cannot be grounded moves nothing), then
+The whole plan is grounded first (a plan that cannot be grounded moves nothing; grounding
+runs in a worker thread, it is inverse kinematics over every waypoint), then
 executed one pick-and-place pair at a time: each pair is grounded on the latest observation —
 IDs translated through the verification's matches, so a digit goes next to where the previous
 one really landed — executed, observed and verified against the *original* plan and map.
@@ -24,6 +25,7 @@ all for the plan; anything else, or running out of retries, ends in recovery. Th
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -112,7 +114,7 @@ class ControllerStep:
     async def run(self, plan: Plan, object_map: ObjectMap) -> StepResult:
         start = time.monotonic()
         try:
-            original = self.grounder.ground(plan, object_map)
+            original = await asyncio.to_thread(self.grounder.ground, plan, object_map)
         except GroundingError as exc:
             outcome = Outcome(verified=False, attempts=0, failure="Grounding", detail=exc.reason)
             return StepResult(outcome, rejection=exc.reason, seconds=time.monotonic() - start)
@@ -145,7 +147,7 @@ class ControllerStep:
             index = pending[0]
             plan = pairs_plan(original, [index], matches)
             try:
-                grounded = self.grounder.ground(plan, latest)
+                grounded = await asyncio.to_thread(self.grounder.ground, plan, latest)
             except GroundingError as exc:
                 return await self._failed(
                     attempts, latest, "Grounding", f"pair {index + 1} refused: {exc.reason}"

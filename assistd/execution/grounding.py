@@ -240,6 +240,8 @@ class Grounder:
         tool = np.eye(4)
         tool[:3, 3] = self.settings.tool_offset_mm
         self._tool_inv = np.linalg.inv(tool)
+        self._last: tuple[ObjectMap, str, GroundedPlan | str] | None = None
+        """The last plan grounded, on which map, and its result or refusal (see ground)."""
 
     @classmethod
     def from_config(
@@ -272,7 +274,26 @@ class Grounder:
         return None
 
     def ground(self, plan: Plan, object_map: ObjectMap) -> GroundedPlan:
-        """Bind every action to checked targets; :class:`GroundingError` otherwise."""
+        """Bind every action to checked targets; :class:`GroundingError` otherwise.
+
+        The last answer is remembered: one decision grounds the same plan on the same map in
+        the planner's validation, for the human watch's corridor and in the robot phase, and
+        only the first of them pays (10-20 ms of inverse kinematics)."""
+        key = plan.model_dump_json()
+        last = self._last
+        if last is not None and last[0] is object_map and last[1] == key:
+            if isinstance(last[2], str):
+                raise GroundingError(last[2])
+            return last[2]
+        try:
+            grounded = self._ground(plan, object_map)
+        except GroundingError as exc:
+            self._last = (object_map, key, exc.reason)
+            raise
+        self._last = (object_map, key, grounded)
+        return grounded
+
+    def _ground(self, plan: Plan, object_map: ObjectMap) -> GroundedPlan:
         located = {i: self.geometry.locate(obj) for i, obj in object_map.objects.items()}
         actions = plan.actions
         if any(a.type == "wait" for a in actions) and any(a.type != "wait" for a in actions):

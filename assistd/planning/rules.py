@@ -30,6 +30,7 @@ get the same decision (the mode is still recorded with it).
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
 from collections import Counter
@@ -41,8 +42,16 @@ from assistd.execution.calibration import Calibration, Rect
 from assistd.logs import get_logger
 from assistd.planning.arith import ExpressionError, evaluate, normalise, spell
 from assistd.planning.base import PlanRequest, PlanResult
-from assistd.planning.validate import GroundCheck, Limits, validate_plan
-from assistd.types import ObjectInstance, ObjectMap, PickAction, PlaceAction, Plan, WaitAction
+from assistd.planning.validate import GroundCheck, Limits, Validation, validate_plan
+from assistd.types import (
+    Event,
+    ObjectInstance,
+    ObjectMap,
+    PickAction,
+    PlaceAction,
+    Plan,
+    WaitAction,
+)
 
 log = get_logger("assistd.planning.rules")
 
@@ -204,16 +213,18 @@ class RulesPlanner:
             chosen.append(block)
         return chosen
 
+    def _decide_checked(self, event: Event) -> tuple[Plan, Validation]:
+        plan = self.decide(event.object_map)
+        validation = validate_plan(
+            plan, event.object_map, limits=self.limits, ground_check=self.ground_check
+        )
+        return plan, validation
+
     async def plan(self, request: PlanRequest) -> PlanResult:
         start = time.monotonic()
         try:
-            plan = self.decide(request.event.object_map)
-            validation = validate_plan(
-                plan,
-                request.event.object_map,
-                limits=self.limits,
-                ground_check=self.ground_check,
-            )
+            # Off the event loop: validation grounds the plan (inverse kinematics, ~15 ms).
+            plan, validation = await asyncio.to_thread(self._decide_checked, request.event)
             answer = plan.model_dump_json()
             accepted, reason = (
                 validation.plan,

@@ -184,7 +184,9 @@ class VlmPlanner:
             progress.raw_answer = reply.content if reply.content is not None else reply.refusal
             problem, may_reask = _problem(reply)
             if problem is None:
-                validation = validate_plan(
+                # Off the event loop: validation grounds the plan (inverse kinematics).
+                validation = await asyncio.to_thread(
+                    validate_plan,
                     reply.content or "",
                     request.event.object_map,
                     limits=self.limits,
