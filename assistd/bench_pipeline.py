@@ -7,8 +7,9 @@ recorder — and measure it from outside.
 ``bench pipeline`` (real time, 30 FPS, by default)
     *Local overhead*: wall time from the monitor emitting an event's snapshot to the robot
     phase's first arm command, over the decisions that moved the arm, with its stages (events
-    channel → controller, parse and payload, writing the event directory, planning, the
-    re-check on a fresh frame, grounding and the human watch's corridor up to the first
+    channel → controller, parse — usually done ahead, while the monitor waited for stability
+    — and payload, planning with its validation and grounding beside the event directory's
+    write, the re-check on the newest frame, the human watch's corridor up to the first
     command). The planner is the rules planner: no model, a few milliseconds of Python, so the
     overhead is assistd's own. Decisions that do not move the arm (waits, rejections) get the
     time from the snapshot to the recorded decision instead. *Event-loop lag*: how late a
@@ -225,6 +226,9 @@ class TimedTrigger:
 
     def busy(self) -> bool:
         return self.inner.busy()
+
+    def post_candidate(self) -> Frame | None:
+        return self.inner.post_candidate()
 
 
 class CountingPlanner:
@@ -553,6 +557,7 @@ async def _pipeline_run(
             [s for t in still if (s := span(t, "emitted", "decided")) is not None], 1000.0
         ),
         "planner_latency_ms": summary(planner.latencies_s, 1000.0, 2),
+        "i_plus_parsed_ahead": _parsed_ahead(pipeline),
         "loop_lag": lag,
         "loop_lag_deciding": probe.in_flight.summary_ms(),
         "supervisor_lag_max_ms": round(1000 * pipeline.supervisor.loop_lag_max_s, 1),
@@ -681,6 +686,14 @@ async def bench_soak(
         "targets": {k: v for k, v in TARGETS.items() if k.startswith("rss")},
         "machine": machine(load),
     }
+
+
+def _parsed_ahead(pipeline: Pipeline) -> dict[str, int]:
+    """How many events found I⁺ already parsed (assistd.perception.lookahead)."""
+    controller = pipeline.controller
+    if controller is None:
+        return {"hits": 0, "misses": 0}
+    return {"hits": controller.lookahead.hits, "misses": controller.lookahead.misses}
 
 
 def _failures(decisions: Sequence[Decision]) -> dict[str, int]:

@@ -34,6 +34,7 @@ from typing import Any, Protocol
 from assistd.channels import Channel
 from assistd.errors import AssistdError, ChannelClosed
 from assistd.logs import get_logger
+from assistd.perception.lookahead import Lookahead
 from assistd.perception.still_there import moved_since
 from assistd.planning.base import Mode, Planner, PlannerPayload, PlanRequest, PlanResult
 from assistd.types import (
@@ -174,6 +175,7 @@ class Controller:
         self.on_decision = on_decision
         self.on_phase = on_phase
         self.busy_timeout_s = busy_timeout_s
+        self.lookahead = Lookahead(parser)
         self.stats = ControllerStats()
         self.planner_status = "unknown"
         self.previous_map: ObjectMap | None = None
@@ -288,8 +290,14 @@ class Controller:
 
     # --- the steps ----------------------------------------------------------------------
 
+    def prefetch(self, frame: Frame) -> None:
+        """Start parsing the monitor's I⁺ candidate (see :mod:`assistd.perception.lookahead`);
+        not while a decision is in hand, whose outcome may change the previous map."""
+        if self._undecided is None:
+            self.lookahead.prefetch(frame, self.previous_map)
+
     async def _prepare(self, snapshot: EventSnapshot) -> tuple[Event, PlannerPayload]:
-        objects = await asyncio.to_thread(self.parser.parse, snapshot.post, self.previous_map)
+        objects = await self.lookahead.parse(snapshot.post, self.previous_map)
         self.previous_map = objects
         event = Event(snapshot, objects)
         payload = await asyncio.to_thread(self.payloads, snapshot, objects, self.mode)

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
-from assistd.allocator import return_freed_buffers
 from assistd.channels import Channel, Overflow
 from assistd.config import Config, RecordingCamera, SimCamera
 from assistd.errors import ArmError, ConfigError, RecordingError
@@ -94,6 +93,7 @@ class Trigger(Protocol):
     def pause(self) -> None: ...
     def resume(self) -> None: ...
     def busy(self) -> bool: ...
+    def post_candidate(self) -> Frame | None: ...
 
 
 async def monitor_frames(
@@ -105,10 +105,12 @@ async def monitor_frames(
     rerun: RerunLog | None = None,
     tap: FrameTap | None = None,
     watch: HumanWatch | None = None,
+    prefetch: Callable[[Frame], None] | None = None,
 ) -> None:
     """Feed every frame to the trigger in a worker thread (it is CPU-bound) and forward the
     snapshots it emits; the events channel never drops, so a slow consumer holds this back.
-    While the robot acts the trigger is gated and the human watch looks instead."""
+    While the robot acts the trigger is gated and the human watch looks instead. ``prefetch``
+    is shown the frame that will be I⁺ while the monitor waits for the scene to stay still."""
     next_log = time.monotonic() + log_every_s
     async for frame in frames:
         stats.add(frame)
@@ -125,6 +127,8 @@ async def monitor_frames(
                 await asyncio.to_thread(rerun.event, snapshot)
         if snapshot is not None:
             await events.put(snapshot)
+        elif prefetch is not None and (candidate := trigger.post_candidate()) is not None:
+            prefetch(candidate)
         if time.monotonic() >= next_log:
             next_log += log_every_s
             log.info(
@@ -207,7 +211,6 @@ class Pipeline:
         )
 
     async def run(self) -> int:
-        return_freed_buffers()  # a daemon's RSS must not creep up (see assistd.allocator)
         code = await self.supervisor.run()
         return int(code)
 
@@ -312,6 +315,11 @@ def build_pipeline(
 
     tap = FrameTap()
     watch = HumanWatch(config.monitor.intrusion_mm)
+
+    def prefetch(frame: Frame) -> None:
+        if pipeline.controller is not None:
+            pipeline.controller.prefetch(frame)
+
     camera_ready = asyncio.Event()
     supervisor.add_stage(
         Stage(
@@ -325,7 +333,9 @@ def build_pipeline(
     supervisor.add_stage(
         Stage(
             "monitor",
-            lambda: monitor_frames(frames, events, trigger, stats, log_every_s, rerun, tap, watch),
+            lambda: monitor_frames(
+                frames, events, trigger, stats, log_every_s, rerun, tap, watch, prefetch
+            ),
         )
     )
     if planning:

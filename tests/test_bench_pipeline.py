@@ -51,6 +51,7 @@ async def test_bench_pipeline_times_each_decision_to_the_first_arm_command(
     assert r["payload_bytes"]["n"] == 2 and r["payload_bytes"]["p50"] > 10_000
     assert r["event_dir_bytes"]["p50"] > r["payload_bytes"]["p50"]
     assert r["planner_calls_per_decision"] == {1: 2} and r["one_planner_call_per_decision"]
+    assert r["i_plus_parsed_ahead"]["hits"] >= 1  # I+ parsed while the monitor waited
     assert (tmp_path / "session" / "events" / "ev0002" / "execution.json").is_file()
     assert "calls_per_decision_point" not in r
 

@@ -204,3 +204,25 @@ def test_monitor_config_rejects_inverted_hysteresis() -> None:
 
     with pytest.raises(ValidationError, match="must not exceed"):
         MonitorConfig(onset_threshold=0.2, offset_threshold=0.5)
+
+
+def test_the_post_candidate_is_known_before_the_event_and_is_its_i_plus() -> None:
+    scene = footage([Pause(1.0), *block_targets(2)], seed=1)
+    mon = monitor()
+    candidates: list[tuple[int, int]] = []  # (frame fed, candidate frame number)
+    events: list[tuple[int, EventSnapshot]] = []
+    for k in range(scene.n_frames or 0):
+        snapshot = mon.feed(scene.render(k))
+        if snapshot is not None:
+            events.append((k, snapshot))
+        elif (candidate := mon.post_candidate()) is not None:
+            candidates.append((k, candidate.frame_number))
+    assert len(events) == 2
+    for fed, snapshot in events:
+        ahead = [(k, n) for k, n in candidates if k < fed and n == snapshot.post.frame_number]
+        assert ahead, f"{snapshot.event_id}: I+ was never announced before the event"
+        # Announced a good part of the stability period before the event came out.
+        lead_s = (fed - ahead[0][0]) / FPS
+        assert lead_s >= CONFIG.stability_s - CONFIG.snapshot_guard_s - 0.1, lead_s
+    # Outside a stable period after an action there is no candidate.
+    assert mon.post_candidate() is None

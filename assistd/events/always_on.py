@@ -36,6 +36,10 @@ class AlwaysOnTrigger:
         """The baseline does not watch people: never busy."""
         return False
 
+    def post_candidate(self) -> Frame | None:
+        """The baseline's snapshots are not known in advance."""
+        return None
+
     def feed(self, frame: Frame) -> EventSnapshot | None:
         if self._gated:
             self._window.clear()

@@ -127,6 +127,20 @@ class EventMonitor:
             self._pending is not None and self._pending.confirmed
         )
 
+    def post_candidate(self) -> Frame | None:
+        """The frame that will be I⁺ if the stable period now running lasts ``stability_s``
+        (None outside one): the controller may parse it while the monitor waits."""
+        pending = self._pending
+        if self.phase is not Phase.POST_EVENT or pending is None or not pending.post:
+            return None
+        return self._post_frame(pending, last_resort=False)
+
+    def _post_frame(self, pending: _Pending, *, last_resort: bool = True) -> Frame | None:
+        # I⁺: the first frame of the stable period, past the same guard as I⁻.
+        guard_end = pending.post[0].timestamp + self.config.snapshot_guard_s
+        fallback = pending.post[-1] if last_resort else None
+        return next((f for f in pending.post if f.timestamp >= guard_end), fallback)
+
     # --- the state machine -------------------------------------------------------------------
 
     def feed(self, frame: Frame) -> EventSnapshot | None:
@@ -240,9 +254,8 @@ class EventMonitor:
         return self._offset(pending, frame)
 
     def _offset(self, pending: _Pending, frame: Frame) -> EventSnapshot | None:
-        # I⁺: the first frame of the stable period, past the same guard as I⁻.
-        guard_end = pending.post[0].timestamp + self.config.snapshot_guard_s
-        post = next((f for f in pending.post if f.timestamp >= guard_end), pending.post[-1])
+        post = self._post_frame(pending)
+        assert post is not None
         self._pending = None
         self.phase = Phase.PRE_EVENT
         self._quiet.clear()
