@@ -25,7 +25,7 @@ recorder — and measure it from outside.
     asyncio tasks and threads alive before and after.
 
 The instruments are thin wrappers that only read a clock: around the trigger (when it emits a
-snapshot), the planner (queries per event), the controller's event sink and robot phase, and the
+snapshot), the planner (queries per event), the controller's robot phase, and the
 arm as the robot phase's primitives command it (its first command of a robot phase).
 """
 
@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from assistd.config import ArmConfig, CalibrationConfig, Config, PlannerConfig, SimCamera
-from assistd.controller import ActResult, Actuator, EventSink
+from assistd.controller import ActResult, Actuator
 from assistd.execution.arm import Angles, Arm, ArmStatus, Grip, Pose
 from assistd.execution.calibration import DEFAULT_DIR
 from assistd.pipeline import FrameStats, Pipeline, Trigger, build_pipeline, open_trigger
@@ -59,7 +59,6 @@ from assistd.planning.base import (
     Mode,
     PayloadObject,
     Planner,
-    PlannerPayload,
     PlanRequest,
     PlanResult,
 )
@@ -250,32 +249,13 @@ class CountingPlanner:
         if self.timeline is not None:
             self.timeline.mark(request.event_id, "planning")
         result = await self.inner.plan(request)
+        if self.timeline is not None:
+            self.timeline.mark(request.event_id, "planned")
         self.latencies_s.append(result.latency_s)
         return result
 
     async def aclose(self) -> None:
         await self.inner.aclose()
-
-
-class TimedSink:
-    """The controller's event sink, marking when the planner has answered."""
-
-    def __init__(self, inner: EventSink, timeline: Timeline) -> None:
-        self.inner = inner
-        self.timeline = timeline
-
-    async def event(self, event: Event, payload: PlannerPayload) -> None:
-        await self.inner.event(event, payload)
-
-    async def plan(self, event_id: str, result: PlanResult) -> None:
-        self.timeline.mark(event_id, "planned")
-        await self.inner.plan(event_id, result)
-
-    async def act(self, event_id: str, result: ActResult) -> None:
-        await self.inner.act(event_id, result)
-
-    async def decision(self, decision: Decision) -> None:
-        await self.inner.decision(decision)
 
 
 class TimedActuator:
@@ -343,13 +323,12 @@ class ArmProbe:
 
 
 def instrument(pipeline: Pipeline, timeline: Timeline) -> CountingPlanner:
-    """Wrap the controller's planner, sink and robot phase, and the robot phase's arm."""
+    """Wrap the controller's planner and robot phase, and the robot phase's arm."""
     controller = pipeline.controller
     if controller is None:
         raise ValueError("the pipeline benchmark needs a planner (planner.kind != 'none')")
     planner = CountingPlanner(controller.planner, timeline)
     controller.planner = planner
-    controller.sink = TimedSink(controller.sink, timeline)
     phase = controller.actuator
     if isinstance(phase, RobotPhase):
         phase.primitives.arm = ArmProbe(phase.primitives.arm, timeline)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -182,6 +182,7 @@ class Controller:
         self._undecided: tuple[str, float, PlanResult | None] | None = None
         """The event in hand whose decision is not recorded yet: id, start, plan result."""
         self._acting = False
+        self._writes: asyncio.Task[None] | None = None
 
     # --- the stage ----------------------------------------------------------------------
 
@@ -232,15 +233,8 @@ class Controller:
                 snapshot.event_id, DecisionStatus.REJECTED, started, reason=f"parse: {exc}"
             )
             return None
-        # The event directory is written while the planner works: the model need not wait
-        # for the disk, and nothing is recorded about the plan before the event is on disk.
-        writing = asyncio.create_task(
-            self.sink.event(event, payload), name=f"write {snapshot.event_id}"
-        )
-        try:
-            result, newer = await self._plan_or_newer(event, payload)
-        finally:
-            await asyncio.shield(writing)
+        self._write(self.sink.event(event, payload))
+        result, newer = await self._plan_or_newer(event, payload)
         if newer is not None:
             self.stats.stale_in_flight += 1
             log_.info("plan stale: a new event arrived while planning", newer=newer.event_id)
@@ -254,7 +248,7 @@ class Controller:
             return newer
         assert result is not None
         self._undecided = (snapshot.event_id, started, result)
-        await self.sink.plan(snapshot.event_id, result)
+        self._write(self.sink.plan(snapshot.event_id, result))
         final = result.final_status
         if final is not None:
             await self._record(
@@ -278,7 +272,7 @@ class Controller:
                 self.on_event(newer)
             return newer
         act = await self._act(event, result.plan)
-        await self.sink.act(snapshot.event_id, act)
+        self._write(self.sink.act(snapshot.event_id, act))
         if act.dry_run:
             status = DecisionStatus.DRY_RUN
         else:
@@ -287,6 +281,26 @@ class Controller:
         if act.verify_map is not None:
             self.previous_map = act.verify_map
         return None
+
+    # --- the event directory -------------------------------------------------------------
+
+    def _write(self, write: Coroutine[Any, Any, None]) -> None:
+        """Queue a write of the event's files behind the ones before it. Neither the planner
+        nor the arm waits for the disk (a PNG of depth and compressed masks take tens of
+        milliseconds); the decision is recorded only once all of them are done."""
+        previous = self._writes
+
+        async def in_order() -> None:
+            if previous is not None:
+                await previous
+            await write
+
+        self._writes = asyncio.create_task(in_order(), name="event files")
+
+    async def _written(self) -> None:
+        writes, self._writes = self._writes, None
+        if writes is not None:
+            await asyncio.shield(writes)
 
     # --- the steps ----------------------------------------------------------------------
 
@@ -390,6 +404,7 @@ class Controller:
         reason: str | None = None,
         outcome: Outcome | None = None,
     ) -> Decision:
+        await self._written()
         if self._undecided is not None and self._undecided[0] == event_id:
             self._undecided = None
         plan = result.plan if result is not None else None
