@@ -804,6 +804,10 @@ class _ArmModel:
             powered=self.powered,
         )
 
+    def active(self) -> bool:
+        """Something moves, or stopped since the last tick (one more is due)."""
+        return self.moving() or self.gripper_moving() or self._was_moving
+
     def tick_due(self) -> bool:
         """True when on_tick should run: something moves, or just stopped."""
         now_moving = self.moving() or self.gripper_moving()
@@ -1289,6 +1293,10 @@ class _PendingReply:
     frame: bytes = field(compare=False)
 
 
+_IDLE_WAIT_S = 0.2
+"""How long the emulator thread sleeps between looks when the arm is still and the host silent."""
+
+
 class MyCobot280Emulator:
     """The firmware on a pseudo-terminal, served by one daemon thread.
 
@@ -1443,7 +1451,10 @@ class MyCobot280Emulator:
             self._disconnected.set()
 
     def _wait_for_input(self) -> bytes:
-        timeout = self.config.tick_s
+        model = self._model
+        # Ticking is for motion; a still arm waits for the host (or a wake-up) and spends
+        # no CPU on the daemon's interpreter, which it shares.
+        timeout = self.config.tick_s if model.active() else _IDLE_WAIT_S
         if self._replies:
             timeout = max(0.0, min(timeout, self._replies[0].due - time.monotonic()))
         readable, _, _ = select.select([self._master, self._wake_r], [], [], timeout)
