@@ -104,6 +104,9 @@ class SimCamera(Section):
     """How long the scripted person stays idle after finishing an expression before the
     next one (default: the person's own 2.5 s). In the closed loop it must cover the
     robot's turn: the person waits for the robot, as the paper's protocol has it."""
+    render_process: bool = True
+    """Render in a child process (a camera is a device of its own: the renderer must not
+    compete with the daemon for its interpreter); false renders in a worker thread."""
 
 
 CameraConfig = Annotated[RealSenseCamera | RecordingCamera | SimCamera, Field(discriminator="kind")]

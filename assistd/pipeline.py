@@ -372,6 +372,9 @@ def build_pipeline(
     # session is flushed last so it records how the run ended.
     supervisor.on_shutdown("arm.stop", arm.stop)
     supervisor.on_final("arm.close", arm.close)
+    close_source = getattr(source, "close", None)  # the simulator's render process
+    if close_source is not None:
+        supervisor.on_final("source.close", lambda: asyncio.to_thread(close_source))
     supervisor.on_final("events.close", lambda: asyncio.to_thread(event_log.close))
     if pipeline.controller is not None:
         supervisor.on_final("planner.close", pipeline.controller.planner.aclose)

@@ -53,6 +53,7 @@ from assistd.sim.human import (
     steps_for,
 )
 from assistd.sim.render import NoiseModel, Primitive, Renderer
+from assistd.sim.render_process import RenderProcess
 from assistd.sim.scenarios import SUITES, Scenario, get_scenario, suite
 from assistd.sim.world import Pose2D, World
 from assistd.types import Frame, Intrinsics
@@ -258,7 +259,7 @@ class SimScene:
         events: Sequence[SceneEvent] = (),
         noise: NoiseModel | None = None,
         scale: float = 1.0,
-        renderer: Renderer | None = None,
+        renderer: Renderer | RenderProcess | None = None,
         then: Iterable[Scenario] | None = None,
     ) -> None:
         """``steps`` scripts the first scenario (default: its actions as moves, hesitating
@@ -274,7 +275,7 @@ class SimScene:
             base = self.calibration.resolve_intrinsics()
             intrinsics = base if scale == 1.0 else scaled_intrinsics(base, scale)
             renderer = Renderer(self.calibration, seed=seed, noise=noise, intrinsics=intrinsics)
-        self.renderer = renderer
+        self.renderer: Renderer | RenderProcess = renderer
         self.intrinsics = renderer.intrinsics
         self.view = ViewTest(self.calibration, self.intrinsics)
         self.style = style or HumanStyle()

@@ -7,7 +7,8 @@ frames are rendered as fast as the consumer takes them. Frames are never skipped
 footage is the same on a fast and a slow machine — so a machine that cannot render at the
 asked rate runs the simulated clock slower than asked (logged once per start).
 
-Rendering runs in a worker thread (``asyncio.to_thread``): about 15–20 ms a 640×480 frame with
+Rendering runs in a child process by default (:mod:`assistd.sim.render_process`; waited on
+from a worker thread), else in the worker thread itself: about 15–20 ms a 640×480 frame with
 the hand in view, on one core here. A frame is rendered when it is due, so it shows the world
 (and the arm) as they are at that moment.
 
@@ -29,6 +30,7 @@ from assistd.errors import ConfigError, EndOfStream, SourceError
 from assistd.execution.calibration import Calibration, load_default
 from assistd.logs import get_logger
 from assistd.sim.human import HumanStyle
+from assistd.sim.render_process import RenderProcess
 from assistd.sim.scene import SimScene, scenario_stream
 from assistd.types import Frame
 
@@ -123,6 +125,12 @@ class SimSource:
             log.info("source.stopped", source=str(self), frames=self._next)
         self._started = False
 
+    def close(self) -> None:
+        """End the render process, if the scene has one (for good: no start() after)."""
+        renderer = self._scene.renderer if self._scene is not None else None
+        if isinstance(renderer, RenderProcess):
+            renderer.close()
+
     # --- internals ----------------------------------------------------------------------------
 
     def _build(self) -> SimScene:
@@ -139,12 +147,14 @@ class SimSource:
         style = self._style or HumanStyle.person(cfg.seed)
         if cfg.person_wait_s is not None:
             style = replace(style, tail_s=cfg.person_wait_s)
+        renderer = RenderProcess(cal, seed=cfg.seed) if cfg.render_process else None
         return SimScene(
             first,
             fps=cfg.fps,
             seed=cfg.seed,
             calibration=cal,
             style=style,
+            renderer=renderer,
             then=stream if self._continuous else None,
         )
 
