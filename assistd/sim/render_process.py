@@ -91,7 +91,9 @@ class RenderProcess:
             except (EOFError, OSError) as exc:
                 code = self._process.exitcode
                 raise SourceError(
-                    f"the simulator's render process died (exit code {code}): {exc}"
+                    f"the simulator's render process died (exit code {code}): {exc}; its own "
+                    "error is on stderr (a script that starts the simulator needs an "
+                    "`if __name__ == '__main__':` guard: the child imports the script)"
                 ) from exc
         if isinstance(reply, BaseException):
             raise reply
