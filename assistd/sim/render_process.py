@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from assistd.errors import SourceError
-from assistd.execution.calibration import Calibration
+from assistd.execution.calibration import D435I_COLOR_640X480, Calibration
 from assistd.logs import get_logger
 from assistd.sim.render import NoiseModel, Primitive, Renderer
 from assistd.sim.world import World
@@ -50,12 +50,10 @@ class RenderProcess:
         noise: NoiseModel | None = None,
         intrinsics: Intrinsics | None = None,
     ) -> None:
-        # The parent's own copy answers the renderer's attributes (intrinsics, noise) and
-        # costs no rendering: only its constructor runs here.
-        local = Renderer(calibration, seed=seed, noise=noise, intrinsics=intrinsics)
+        # The renderer's own defaults, without building its tables (tens of MB) here too.
         self.calibration = calibration
-        self.intrinsics = local.intrinsics
-        self.noise = local.noise
+        self.intrinsics = intrinsics or calibration.intrinsics or D435I_COLOR_640X480
+        self.noise = noise if noise is not None else NoiseModel()
         self.seed = seed
         context = multiprocessing.get_context("spawn")
         self._conn, child = context.Pipe()
