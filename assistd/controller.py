@@ -163,7 +163,6 @@ class Controller:
     ) -> None:
         self.events = events
         self.gate = gate
-        self.parser = parser
         self.payloads = payloads
         self.planner = planner
         self.fallback = fallback

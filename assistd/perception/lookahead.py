@@ -37,25 +37,29 @@ class Lookahead:
 
     def prefetch(self, frame: Frame, previous: ObjectMap | None) -> None:
         """Start parsing ``frame`` (called from the event loop); a repeat is a no-op."""
-        key = (frame.frame_number, previous)
-        if self._key == key and self._key[1] is previous:
+        if self._holds(frame, previous):
             return
         loop = asyncio.get_running_loop()
         # An executor future, not a task: an unused prefetch left behind at shutdown is not
         # a task the loop must wait for, only a thread finishing a parse.
         future = loop.run_in_executor(None, self.parser.parse, frame, previous)
         future.add_done_callback(_retrieve)
-        self._key, self._future = key, future
+        self._key, self._future = (frame.frame_number, previous), future
 
     async def parse(self, frame: Frame, previous: ObjectMap | None) -> ObjectMap:
         """The parse of ``frame`` on ``previous``: the prefetched one when it is for them."""
-        key, future = self._key, self._future
+        future = self._future if self._holds(frame, previous) else None
         self._key = self._future = None
-        if future is not None and key == (frame.frame_number, previous) and key[1] is previous:
+        if future is not None:
             self.hits += 1
             return await asyncio.shield(future)
         self.misses += 1
         return await asyncio.to_thread(self.parser.parse, frame, previous)
+
+    def _holds(self, frame: Frame, previous: ObjectMap | None) -> bool:
+        """A prefetch is in hand for this very frame on this very previous map."""
+        key = self._key
+        return key is not None and key[0] == frame.frame_number and key[1] is previous
 
 
 def _retrieve(future: asyncio.Future[ObjectMap]) -> None:
