@@ -182,6 +182,9 @@ class Controller:
         """The event in hand whose decision is not recorded yet: id, start, plan result."""
         self._acting = False
         self._writes: asyncio.Task[None] | None = None
+        self._disk_may_run = asyncio.Event()
+        """Clear while the decision in hand is on its way to the arm (see _write)."""
+        self._disk_may_run.set()
 
     # --- the stage ----------------------------------------------------------------------
 
@@ -222,6 +225,7 @@ class Controller:
         stale (to be decided next), or None."""
         started = time.monotonic()
         self._undecided, self._acting = (snapshot.event_id, started, None), False
+        self._disk_may_run.clear()
         log_ = log.bind(event_id=snapshot.event_id)
         self.on_phase("planning")
         try:
@@ -285,18 +289,22 @@ class Controller:
 
     def _write(self, write: Coroutine[Any, Any, None]) -> None:
         """Queue a write of the event's files behind the ones before it. Neither the planner
-        nor the arm waits for the disk (a PNG of depth and compressed masks take tens of
-        milliseconds); the decision is recorded only once all of them are done."""
+        nor the arm waits for the disk, nor shares the CPU with it: a PNG of depth and
+        compressed masks cost tens of milliseconds of CPU, several times that when they run
+        beside planning, so the writes start once the robot phase begins (or the decision is
+        made without one). The decision is recorded only once all of them are done."""
         previous = self._writes
 
         async def in_order() -> None:
             if previous is not None:
                 await previous
+            await self._disk_may_run.wait()
             await write
 
         self._writes = asyncio.create_task(in_order(), name="event files")
 
     async def _written(self) -> None:
+        self._disk_may_run.set()
         writes, self._writes = self._writes, None
         if writes is not None:
             await asyncio.shield(writes)
@@ -387,6 +395,7 @@ class Controller:
         self.on_phase("executing")
         self.gate.pause()
         self._acting = True  # until the next event: tells _interrupted the arm had its turn
+        self._disk_may_run.set()
         try:
             return await self.actuator.act(plan, event.object_map, event)
         finally:

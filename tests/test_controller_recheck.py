@@ -1,4 +1,5 @@
-"""The controller's pre-motion re-check: a plan whose block moved after I+ is stale, never acted.
+"""The controller's last steps before the arm: the pre-motion re-check (a plan whose block moved
+after I+ is stale, never acted), and the event's files held back until the arm's turn.
 
 The frames are the simulator's and the parser is the real one; the planner and the robot phase
 are small stand-ins (a plan fixed in advance, an actuator that records that it was called): the
@@ -20,6 +21,7 @@ from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
 from assistd.sim.world import Pose2D
 from assistd.types import (
+    Decision,
     DecisionStatus,
     Event,
     EventSnapshot,
@@ -62,12 +64,33 @@ class FixedPlanner:
 
 
 class RecordingActuator:
-    def __init__(self) -> None:
+    def __init__(self, log: list[str] | None = None) -> None:
         self.plans: list[Plan] = []
+        self.log = [] if log is None else log
 
     async def act(self, plan: Plan, objects: ObjectMap, event: Event) -> ActResult:
         self.plans.append(plan)
+        self.log.append("arm")
         return ActResult(Outcome(verified=True, attempts=1))
+
+
+class OrderSink:
+    """An event sink that only notes when each of its writes runs."""
+
+    def __init__(self, log: list[str]) -> None:
+        self.log = log
+
+    async def event(self, event: Event, payload: PlannerPayload) -> None:
+        self.log.append("event files")
+
+    async def plan(self, event_id: str, result: PlanResult) -> None:
+        self.log.append("plan files")
+
+    async def act(self, event_id: str, result: ActResult) -> None:
+        self.log.append("act files")
+
+    async def decision(self, decision: Decision) -> None:
+        self.log.append(f"decision {decision.status.value}")
 
 
 class IdleGate:
@@ -102,9 +125,11 @@ def frames() -> tuple[Frame, Frame, Frame]:
     return post, still, moved
 
 
-async def decide(post: Frame, newest: Frame) -> tuple[Controller, RecordingActuator]:
+async def decide(
+    post: Frame, newest: Frame, log: list[str] | None = None
+) -> tuple[Controller, RecordingActuator]:
     events: Channel[EventSnapshot] = Channel("events", 4, Overflow.BLOCK)
-    actuator = RecordingActuator()
+    actuator = RecordingActuator(log)
     controller = Controller(
         events=events,
         gate=IdleGate(),
@@ -114,6 +139,7 @@ async def decide(post: Frame, newest: Frame) -> tuple[Controller, RecordingActua
         mode="proposed",
         actuator=actuator,
         latest_frame=lambda: newest,
+        sink=None if log is None else OrderSink(log),
     )
     snapshot = EventSnapshot("ev0001", Trigger.EVENT, None, post, 0, 0, 0.0, 0.0)
     await events.put(snapshot)
@@ -137,3 +163,17 @@ async def test_a_still_table_lets_the_plan_run(frames: tuple[Frame, Frame, Frame
     controller, actuator = await decide(post, still)
     assert len(actuator.plans) == 1
     assert controller.stats.by_status == {DecisionStatus.EXECUTED.value: 1}
+
+
+async def test_the_event_files_wait_for_the_arm_and_come_before_the_decision(
+    frames: tuple[Frame, Frame, Frame],
+) -> None:
+    """Writing them beside planning slowed planning several times over (they compete for the
+    CPU): they start when the robot phase does, and the decision is recorded after them."""
+    post, still, moved = frames
+    log: list[str] = []
+    await decide(post, still, log)
+    assert log == ["arm", "event files", "plan files", "act files", "decision executed"]
+    log.clear()
+    await decide(post, moved, log)  # no robot phase: the files are written all the same
+    assert log == ["event files", "plan files", "decision stale"]
