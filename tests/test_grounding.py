@@ -259,6 +259,37 @@ def test_a_second_pair_is_placed_relative_to_where_the_first_was_put() -> None:
     assert grounded.moved == {1, 2}
 
 
+def test_the_first_pair_of_a_grounded_plan_is_answered_from_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The robot phase grounds the plan's first pair on its own right after the whole plan
+    (validation): the answer is the whole plan's first pair, the same as grounding it anew."""
+    eq, five, six = instance(0, 200.0, 20.0), instance(1, 230.0, 80.0), instance(2, 170.0, 95.0)
+    seen = objects(eq, five, six)
+    second = [
+        PickAction(type="pick", target_id=2),
+        PlaceAction(type="place", reference_id=1, relative_pos="right", offset_scale=1.0),
+    ]
+    whole = Plan(reasoning="r", goal="g", actions=[*pick_place(1, 0).actions, *second])
+    first = Plan(reasoning="r", goal="g", actions=pick_place(1, 0).actions)
+    fresh = grounder().ground(first, seen)
+    remembering = grounder()
+    remembering.ground(whole, seen)
+    monkeypatch.setattr(remembering, "_ground", lambda *a: pytest.fail("grounded again"))
+    answered = remembering.ground(first, seen)
+    assert answered.plan is first
+    assert answered.targets == fresh.targets
+    assert answered.objects == fresh.objects and answered.final == fresh.final
+    assert 1 in answered.final and answered.final[2] == answered.objects[2]
+    # Not a prefix (the first pair to another side), or the same pair on another map:
+    # grounded anew.
+    monkeypatch.undo()
+    other = Plan(reasoning="r", goal="g", actions=pick_place(1, 0, "above").actions)
+    assert remembering.ground(other, seen).targets == grounder().ground(other, seen).targets
+    moved = objects(eq, instance(1, 240.0, 80.0), six)
+    assert remembering.ground(first, moved).targets != fresh.targets
+
+
 def test_a_wait_grounds_to_nothing() -> None:
     plan = Plan(reasoning="", goal="", actions=[WaitAction(type="wait", reason="no result")])
     grounded = grounder().ground(plan, objects(instance(0, 200.0, 0.0)))

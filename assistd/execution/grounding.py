@@ -222,6 +222,28 @@ def _describe(index: int, action: PickAction | PlaceAction) -> str:
     )
 
 
+@dataclass(frozen=True)
+class _Memo:
+    """One grounding: the map and plan (as JSON), the result or the refusal's reason, and
+    the table after each of its pairs."""
+
+    object_map: ObjectMap
+    key: str
+    result: GroundedPlan | str
+    tables: tuple[dict[int, TableObject], ...]
+
+    def prefix(self, plan: Plan) -> GroundedPlan | None:
+        """``plan`` grounded, when its actions are this plan's first pairs (each pair is
+        grounded on the table the pairs before it left, so the answer is the same)."""
+        if isinstance(self.result, str) or not plan.actions or len(plan.actions) % 2:
+            return None
+        pairs = len(plan.actions) // 2
+        if pairs > len(self.tables) or plan.actions != self.result.plan.actions[: 2 * pairs]:
+            return None
+        targets = self.result.targets[: 2 * pairs]
+        return GroundedPlan(plan, targets, self.result.objects, self.tables[pairs - 1])
+
+
 class Grounder:
     """Grounds plans against one calibration and camera (see the module docstring)."""
 
@@ -240,7 +262,7 @@ class Grounder:
         tool = np.eye(4)
         tool[:3, 3] = self.settings.tool_offset_mm
         self._tool_inv = np.linalg.inv(tool)
-        self._last: tuple[ObjectMap, str, GroundedPlan | str] | None = None
+        self._last: _Memo | None = None
         """The last plan grounded, on which map, and its result or refusal (see ground)."""
 
     @classmethod
@@ -278,22 +300,32 @@ class Grounder:
 
         The last answer is remembered: one decision grounds the same plan on the same map in
         the planner's validation, for the human watch's corridor and in the robot phase, and
-        only the first of them pays (10-20 ms of inverse kinematics)."""
+        only the first of them pays (10-20 ms of inverse kinematics). The robot phase's first
+        step — the plan's first pick and place, before anything moved — is a prefix of it,
+        and is answered from it too."""
         key = plan.model_dump_json()
         last = self._last
-        if last is not None and last[0] is object_map and last[1] == key:
-            if isinstance(last[2], str):
-                raise GroundingError(last[2])
-            return last[2]
+        if last is not None and last.object_map is object_map:
+            if last.key == key:
+                if isinstance(last.result, str):
+                    raise GroundingError(last.result)
+                return last.result
+            prefix = last.prefix(plan)
+            if prefix is not None:
+                return prefix
+        tables: list[dict[int, TableObject]] = []
         try:
-            grounded = self._ground(plan, object_map)
+            grounded = self._ground(plan, object_map, tables)
         except GroundingError as exc:
-            self._last = (object_map, key, exc.reason)
+            self._last = _Memo(object_map, key, exc.reason, ())
             raise
-        self._last = (object_map, key, grounded)
+        self._last = _Memo(object_map, key, grounded, tuple(tables))
         return grounded
 
-    def _ground(self, plan: Plan, object_map: ObjectMap) -> GroundedPlan:
+    def _ground(
+        self, plan: Plan, object_map: ObjectMap, tables: list[dict[int, TableObject]]
+    ) -> GroundedPlan:
+        """Ground ``plan``, appending to ``tables`` the table after each of its pairs."""
         located = {i: self.geometry.locate(obj) for i, obj in object_map.objects.items()}
         actions = plan.actions
         if any(a.type == "wait" for a in actions) and any(a.type != "wait" for a in actions):
@@ -321,6 +353,7 @@ class Grounder:
             pick, place, placed = self._pair(index, action, after, table, located)
             del table[action.target_id]
             table[placed.id] = placed
+            tables.append(dict(table))
             targets += [pick, place]
             index += 2
         return GroundedPlan(plan, tuple(targets), located, table)
