@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import serial
 
+from assistd.execution.kinematics import dh_frames, dh_frames_many
 from assistd.sim.firmware import (
     JOINT_MAX_DEG,
     JOINT_MIN_DEG,
@@ -259,14 +260,25 @@ def test_forward_kinematics_at_zero_matches_the_280_geometry() -> None:
     assert points[1][2] == pytest.approx(131.22)
 
 
+def test_forward_kinematics_of_many_configurations_at_once_is_the_same() -> None:
+    q = np.random.default_rng(3).uniform(JOINT_MIN_DEG, JOINT_MAX_DEG, (50, 6))
+    many = dh_frames_many(q)
+    assert many.shape == (50, 7, 4, 4)
+    for angles, frames in zip(q, many, strict=True):
+        assert np.allclose(frames, np.stack(dh_frames(angles)), atol=1e-9)
+
+
 def test_inverse_kinematics_round_trips_and_refuses_the_unreachable() -> None:
     rng = np.random.default_rng(7)
     for _ in range(300):
         q = rng.uniform(JOINT_MIN_DEG, JOINT_MAX_DEG)
         target = forward_kinematics(q)
-        solution = inverse_kinematics(target, q + rng.normal(0.0, 3.0, 6))
+        seed = q + rng.normal(0.0, 3.0, 6)
+        solution = inverse_kinematics(target, seed)
         assert solution is not None
         assert np.allclose(forward_kinematics(solution), target, atol=1e-6)
+        # The nearest solution to the seed: never farther than q itself, which is one.
+        assert np.sum((solution - seed) ** 2) <= np.sum((q - seed) ** 2) + 1e-6
     seed = np.zeros(6)
     assert inverse_kinematics(pose_to_matrix([281, 281, 400, 0, 0, 0]), seed) is None
     # Inside the reach sphere but outside joint 2's and 3's limits.

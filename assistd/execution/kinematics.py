@@ -36,6 +36,7 @@ __all__ = [
     "JOINT_MAX_DEG",
     "JOINT_MIN_DEG",
     "dh_frames",
+    "dh_frames_many",
     "forward_kinematics",
     "inverse_kinematics",
     "joint_origins",
@@ -69,6 +70,16 @@ def _dh(theta: float, d: float, a: float, alpha: float) -> Mat:
     )
 
 
+def _rigid_inverse(t: Mat) -> Mat:
+    """Inverse of a rotation-and-translation transform: Rᵀ and −Rᵀp, a few times cheaper
+    than a general inverse (IK takes a dozen per call)."""
+    out = np.eye(4)
+    rt = t[:3, :3].T
+    out[:3, :3] = rt
+    out[:3, 3] = -rt @ t[:3, 3]
+    return out
+
+
 def _link(i: int, theta_dh: float) -> Mat:
     return _dh(theta_dh, DH_D_MM[i], DH_A_MM[i], DH_ALPHA_RAD[i])
 
@@ -79,6 +90,26 @@ def dh_frames(angles_deg: Six) -> list[Mat]:
     for i in range(6):
         out.append(out[-1] @ _link(i, math.radians(angles_deg[i]) + DH_THETA_OFFSET_RAD[i]))
     return out
+
+
+def dh_frames_many(angles_deg: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`dh_frames` for N configurations at once (``(N, 6)`` degrees → ``(N, 7, 4, 4)``):
+    the same arithmetic as arrays, for the hundred poses along a plan that the human watch's
+    corridor draws."""
+    q = np.radians(np.asarray(angles_deg, np.float64).reshape(-1, 6)) + DH_THETA_OFFSET_RAD
+    ct, st = np.cos(q), np.sin(q)
+    ca, sa = np.cos(DH_ALPHA_RAD), np.sin(DH_ALPHA_RAD)
+    links = np.zeros((q.shape[0], 6, 4, 4))
+    links[..., 0, 0], links[..., 0, 1], links[..., 0, 2] = ct, -st * ca, st * sa
+    links[..., 1, 0], links[..., 1, 1], links[..., 1, 2] = st, ct * ca, -ct * sa
+    links[..., 2, 1], links[..., 2, 2], links[..., 2, 3] = sa, ca, DH_D_MM
+    links[..., 0, 3], links[..., 1, 3] = np.multiply(DH_A_MM, ct), np.multiply(DH_A_MM, st)
+    links[..., 3, 3] = 1.0
+    frames = np.empty((q.shape[0], 7, 4, 4))
+    frames[:, 0] = np.eye(4)
+    for i in range(6):
+        frames[:, i + 1] = frames[:, i] @ links[:, i]
+    return frames
 
 
 def forward_kinematics(angles_deg: Six) -> Mat:
@@ -145,7 +176,7 @@ def _ik_candidates(t: Mat, seed_theta6: float) -> Iterable[list[float]]:
     r = math.hypot(p05[0], p05[1])
     if r < abs(d4):
         return
-    t_inv = np.linalg.inv(t)
+    t_inv = _rigid_inverse(t)
     phi1, phi2 = math.atan2(p05[1], p05[0]), math.acos(d4 / r)
     for s1 in (1.0, -1.0):
         t1 = phi1 + s1 * phi2 + math.pi / 2
@@ -162,7 +193,7 @@ def _ik_candidates(t: Mat, seed_theta6: float) -> Iterable[list[float]]:
                     (-t_inv[1, 0] * math.sin(t1) + t_inv[1, 1] * math.cos(t1)) / s5v,
                     (t_inv[0, 0] * math.sin(t1) - t_inv[0, 1] * math.cos(t1)) / s5v,
                 )
-            t14 = np.linalg.inv(_link(0, t1)) @ t @ np.linalg.inv(_link(4, t5) @ _link(5, t6))
+            t14 = _rigid_inverse(_link(0, t1)) @ t @ _rigid_inverse(_link(4, t5) @ _link(5, t6))
             p13 = (t14 @ np.array([0.0, -d4, 0.0, 1.0]))[:3]
             n = float(np.linalg.norm(p13))
             c3 = (n * n - a2 * a2 - a3 * a3) / (2 * a2 * a3)
@@ -173,7 +204,7 @@ def _ik_candidates(t: Mat, seed_theta6: float) -> Iterable[list[float]]:
                 t2 = -math.atan2(p13[1], -p13[0]) + math.asin(
                     max(-1.0, min(1.0, a3 * math.sin(t3) / n))
                 )
-                t34 = np.linalg.inv(_link(1, t2) @ _link(2, t3)) @ t14
+                t34 = _rigid_inverse(_link(1, t2) @ _link(2, t3)) @ t14
                 t4 = math.atan2(t34[1, 0], t34[0, 0])
                 yield [t1, t2, t3, t4, t5, t6]
 
@@ -191,21 +222,24 @@ def inverse_kinematics(
     """
     seed = np.asarray(seed_deg, dtype=np.float64)
     seed_t6 = math.radians(seed[5]) + DH_THETA_OFFSET_RAD[5]
-    best: Vec | None = None
-    best_cost = math.inf
+    low, high = np.asarray(joint_min) - 1e-9, np.asarray(joint_max) + 1e-9
+    candidates: list[tuple[float, Vec]] = []
     for theta in _ik_candidates(target, seed_t6):
         q = np.array([_wrap_deg(math.degrees(theta[i] - DH_THETA_OFFSET_RAD[i])) for i in range(6)])
         # A joint may sit at +/-180; pick the representation closest to the seed.
         q = seed + np.array([_wrap_deg(v) for v in (q - seed)])
-        if np.any(q < np.asarray(joint_min) - 1e-9) or np.any(q > np.asarray(joint_max) + 1e-9):
+        if np.any(q < low) or np.any(q > high):
             continue
+        candidates.append((float(np.sum((q - seed) ** 2)), q))
+    # Verify the nearest first: the first that forward kinematics confirms is the answer, and
+    # most calls need one FK instead of one per candidate (grounding calls this hundreds of
+    # times per plan).
+    candidates.sort(key=lambda c: c[0])
+    for _, q in candidates:
         err = forward_kinematics(q) - target
         if (
-            float(np.max(np.abs(err[:3, 3]))) > _IK_VERIFY_MM
-            or float(np.max(np.abs(err[:3, :3]))) > 1e-6
+            float(np.max(np.abs(err[:3, 3]))) <= _IK_VERIFY_MM
+            and float(np.max(np.abs(err[:3, :3]))) <= 1e-6
         ):
-            continue
-        cost = float(np.sum((q - seed) ** 2))
-        if cost < best_cost:
-            best, best_cost = q, cost
-    return best
+            return q
+    return None
