@@ -24,7 +24,7 @@ from assistd.execution.controller_step import ControllerStep
 from assistd.execution.dry_run import DryRunArm
 from assistd.execution.executor import Executor
 from assistd.execution.grounding import GroundedPlan, Grounder, GroundingError
-from assistd.execution.kinematics import dh_frames, inverse_kinematics
+from assistd.execution.kinematics import dh_frames_many, inverse_kinematics
 from assistd.execution.mycobot import MyCobotArm, MyCobotSettings
 from assistd.execution.primitives import MotionConfig, Primitives, SafetyLimits
 from assistd.execution.verify import Verifier, VerifySettings
@@ -40,7 +40,7 @@ def arm_chains_m(
     settings: MyCobotSettings,
     *,
     samples_per_move: int = 8,
-) -> list[list[tuple[float, float, float]]]:
+) -> list[list[list[float]]]:
     """The arm's stick figure (joint origins and tool point, metres, base frame) at
     configurations along the plan: from the observation pose through every commanded pose
     and back, interpolated in joint space as the firmware moves."""
@@ -56,15 +56,12 @@ def arm_chains_m(
             if angles is not None:
                 configurations.append(np.asarray(angles, np.float64))
     configurations.append(configurations[0])
-    chains: list[list[tuple[float, float, float]]] = []
-    for a, b in itertools.pairwise(configurations):
-        for f in np.linspace(0.0, 1.0, samples_per_move):
-            q = a + f * (b - a)
-            frames = dh_frames(q)
-            chain = [(t[0, 3] / 1000.0, t[1, 3] / 1000.0, t[2, 3] / 1000.0) for t in frames]
-            tip = frames[-1] @ tool
-            chain.append((tip[0, 3] / 1000.0, tip[1, 3] / 1000.0, tip[2, 3] / 1000.0))
-            chains.append([(float(x), float(y), float(z)) for x, y, z in chain])
+    fractions = np.linspace(0.0, 1.0, samples_per_move)[:, None]
+    path = np.concatenate([a + fractions * (b - a) for a, b in itertools.pairwise(configurations)])
+    frames = dh_frames_many(path)
+    origins = frames[:, :, :3, 3]
+    tips = (frames[:, -1] @ tool)[:, None, :3, 3]
+    chains: list[list[list[float]]] = (np.concatenate([origins, tips], axis=1) / 1000.0).tolist()
     return chains
 
 
@@ -160,4 +157,5 @@ class RobotPhase:
         T_camera_base = np.linalg.inv(self.calibration.T_base_camera).astype(np.float64)
         settings = self.arm.settings if isinstance(self.arm, MyCobotArm) else MyCobotSettings()
         chains = arm_chains_m(grounded, settings)
-        return corridor_mask(grounder.geometry.intrinsics, T_camera_base, chains)
+        intrinsics = grounder.geometry.intrinsics
+        return corridor_mask(intrinsics, T_camera_base, chains, width=self.watch.width)

@@ -35,27 +35,36 @@ def corridor_mask(
     chains_m: Sequence[Sequence[Point3]],
     *,
     radius_m: float = 0.06,
+    width: int | None = None,
 ) -> npt.NDArray[np.bool_]:
-    """Pixels covered by the stick figures ``chains_m`` (each a polyline of points in the base
-    frame, metres: the arm's joint origins at one configuration) drawn ``radius_m`` thick.
+    """Pixels covered by the stick figures ``chains_m`` (polylines of equal length, points in
+    the base frame, metres: the arm's joint origins at each configuration) drawn ``radius_m``
+    thick, in an image ``width`` pixels wide (default: the camera's; the watch needs only its
+    own).
 
     A straight link projects to a straight segment, so each is one thick line, as wide as the
-    link's nearer end makes it (the conservative side), with a disc at every joint."""
-    mask = np.zeros((intrinsics.height, intrinsics.width), np.uint8)
-    rotation, translation = T_camera_base[:3, :3], T_camera_base[:3, 3]
-    for chain in chains_m:
-        cam = np.asarray(chain, np.float64).reshape(-1, 3) @ rotation.T + translation
-        ahead = cam[:, 2] > 0.05  # behind or at the lens: not in the image
-        z = np.where(ahead, cam[:, 2], 1.0)
-        uv = np.rint(cam[:, :2] / z[:, None] * (intrinsics.fx, intrinsics.fy))
-        uv += np.rint((intrinsics.ppx, intrinsics.ppy))
-        radius = np.maximum(2, np.rint(intrinsics.fx * radius_m / z)).astype(int)
-        pixels = [(int(u), int(v)) for u, v in uv]
-        for i in np.flatnonzero(ahead):
-            cv2.circle(mask, pixels[i], int(radius[i]), 1, thickness=-1)
-            if i + 1 < len(pixels) and ahead[i + 1]:
-                width = 2 * int(max(radius[i], radius[i + 1])) + 1
-                cv2.line(mask, pixels[i], pixels[i + 1], 1, thickness=width)
+    link's nearer end makes it (the conservative side); OpenCV rounds a thick line's ends, so
+    the joints are discs without drawing them, except a point with no link in view."""
+    scale = 1.0 if width is None else width / intrinsics.width
+    size = (round(intrinsics.height * scale), round(intrinsics.width * scale))
+    mask = np.zeros(size, np.uint8)
+    points = np.asarray(chains_m, np.float64).reshape(len(chains_m), -1, 3)
+    cam = points @ T_camera_base[:3, :3].T + T_camera_base[:3, 3]
+    ahead = cam[..., 2] > 0.05  # behind or at the lens: not in the image
+    z = np.where(ahead, cam[..., 2], 1.0)
+    focal = np.array([intrinsics.fx, intrinsics.fy]) * scale
+    centre = np.array([intrinsics.ppx, intrinsics.ppy]) * scale
+    uv = np.rint(cam[..., :2] / z[..., None] * focal + centre).astype(int).tolist()
+    radius = np.maximum(2, np.ceil(focal[0] * radius_m / z)).astype(int)
+    linked = ahead[:, :-1] & ahead[:, 1:]
+    widths = (2 * np.maximum(radius[:, :-1], radius[:, 1:]) + 1).tolist()
+    for c, j in np.argwhere(linked).tolist():
+        cv2.line(mask, uv[c][j], uv[c][j + 1], 1, thickness=widths[c][j])
+    in_a_link = np.zeros_like(ahead)
+    in_a_link[:, :-1] |= linked
+    in_a_link[:, 1:] |= linked
+    for c, j in np.argwhere(ahead & ~in_a_link).tolist():
+        cv2.circle(mask, uv[c][j], int(radius[c, j]), 1, thickness=-1)
     return mask.astype(bool)
 
 
@@ -91,7 +100,8 @@ class HumanWatch:
         return scaled
 
     def begin(self, baseline: Frame, corridor: npt.NDArray[np.bool_] | None) -> None:
-        """Start watching against ``baseline``, ignoring ``corridor`` (full resolution)."""
+        """Start watching against ``baseline``, ignoring ``corridor`` (at any resolution:
+        it is resized to the watch's)."""
         small = self._small(baseline)
         watched = np.ones(small.shape, bool)
         if corridor is not None:
