@@ -145,7 +145,10 @@ class MonitorConfig(Section):
     """I⁻ and I⁺ keep this far from the first and last busy frame (a hand's thin sliver)."""
     max_event_s: PositiveSeconds = 30.0
     pre_buffer_frames: int = Field(default=30, ge=1)
+    """At most this many quiet frames wait to become I⁻ (only those that still can are kept:
+    the newest one at least snapshot_guard_s old, and the ones after it)."""
     post_buffer_frames: int = Field(default=30, ge=1)
+    """Frames of a stable period considered for I⁺ and for the next I⁻, at most."""
     always_on_period_s: PositiveSeconds = 3.0
     always_on_clip_frames: int = Field(default=5, ge=1)
     always_on_clip_stride: int = Field(default=5, ge=1)

@@ -20,7 +20,7 @@ from assistd.sim.render import Box
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import Dropout, ExposureStep, Flicker, SceneEvent, SimScene
 from assistd.sim.world import Pose2D
-from assistd.types import EventSnapshot, Trigger
+from assistd.types import EventSnapshot, Frame, Trigger
 
 CONFIG = MonitorConfig()
 FPS = 30
@@ -68,8 +68,7 @@ def block_targets(n: int) -> list[Move]:
     return [Move(a.block_id, a.target) for a in scenario.actions[:n]]
 
 
-@pytest.fixture(scope="module")
-def distractor_run() -> tuple[SimScene, EventMonitor, list[EventSnapshot]]:
+def distractor_footage() -> SimScene:
     """Two real moves (one with a 1.5 s hold mid-carry), a hover that moves nothing, an
     exposure step, a two-frame flicker and a depth dropout, all in one piece of footage."""
     scenario = get_scenario("demo")
@@ -85,7 +84,12 @@ def distractor_run() -> tuple[SimScene, EventMonitor, list[EventSnapshot]]:
         Flicker(at_s=2.6, frames=2, gain=1.6),
         Dropout(at_s=3.0, frames=2, fraction=0.5),
     ]
-    scene = footage(steps, events, seed=3)
+    return footage(steps, events, seed=3)
+
+
+@pytest.fixture(scope="module")
+def distractor_run() -> tuple[SimScene, EventMonitor, list[EventSnapshot]]:
+    scene = distractor_footage()
     mon = monitor()
     return scene, mon, run(scene, mon)
 
@@ -226,3 +230,52 @@ def test_the_post_candidate_is_known_before_the_event_and_is_its_i_plus() -> Non
         assert lead_s >= CONFIG.stability_s - CONFIG.snapshot_guard_s - 0.1, lead_s
     # Outside a stable period after an action there is no candidate.
     assert mon.post_candidate() is None
+
+
+class KeepEverything(EventMonitor):
+    """The monitor as it was before its buffers forgot frames: every quiet frame up to
+    pre_buffer_frames, every frame of the stable period up to post_buffer_frames."""
+
+    def _oldest_candidate(self, frames: Sequence[Frame]) -> int:
+        return 0
+
+
+def test_the_buffers_keep_only_frames_that_can_still_be_a_snapshot(
+    distractor_run: tuple[SimScene, EventMonitor, list[EventSnapshot]],
+) -> None:
+    """Forgetting frames that can no longer be I⁻ or I⁺ changes no snapshot, on footage with
+    holds, a hover and camera disturbances, and holds a few frames instead of a second's."""
+    _, _, expected = distractor_run
+    scene = distractor_footage()
+    lean = monitor()
+    everything = KeepEverything(CONFIG, functools.partial(workspace_roi, load_default()))
+    held_lean, held_all, found, reference = 0, 0, [], []
+    for k in range(scene.n_frames or 0):
+        frame = scene.render(k)
+        for mon, out in ((lean, found), (everything, reference)):
+            snapshot = mon.feed(frame)
+            if snapshot is not None:
+                out.append(snapshot)
+        held_lean = max(held_lean, frames_held(lean))
+        held_all = max(held_all, frames_held(everything))
+
+    def numbers(events: list[EventSnapshot]) -> list[tuple[int | None, int, int, int]]:
+        return [
+            (
+                e.pre.frame_number if e.pre else None,
+                e.post.frame_number,
+                e.onset_frame,
+                e.offset_frame,
+            )
+            for e in events
+        ]
+
+    assert numbers(found) == numbers(reference) == numbers(expected)
+    guard_frames = round(CONFIG.snapshot_guard_s * FPS)
+    assert held_lean <= 2 * (guard_frames + 2) + 2, held_lean
+    assert held_all >= CONFIG.pre_buffer_frames  # what it saves: a second of frames
+
+
+def frames_held(mon: EventMonitor) -> int:
+    pending = mon._pending
+    return len(mon._quiet) + (len(pending.post) if pending is not None else 0)

@@ -29,6 +29,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from assistd.channels import Channel
@@ -76,6 +77,9 @@ class _Pending:
     pre: Frame | None
     confirmed: bool = False
     post: list[Frame] = field(default_factory=list)
+    """The stable period's frames that can still matter (see EventMonitor._forget)."""
+    post_seen: int = 0
+    """Frames of the stable period so far, kept or not (capped at post_buffer_frames)."""
 
 
 def activity_params(config: MonitorConfig) -> ActivityParams:
@@ -141,6 +145,33 @@ class EventMonitor:
         fallback = pending.post[-1] if last_resort else None
         return next((f for f in pending.post if f.timestamp >= guard_end), fallback)
 
+    # --- what the buffers keep ----------------------------------------------------------------
+
+    def _oldest_candidate(self, frames: Sequence[Frame]) -> int:
+        """Index of the oldest of ``frames`` (time-ordered quiet frames) that can still become
+        an I⁻: the newest one at least the guard older than the last. An onset comes after the
+        last frame, so :meth:`_last_quiet_before` would take that one or a newer one; anything
+        older is never chosen. A frame is 1.5 MB: the buffers hold the few that matter (a
+        tenth of a second's worth by default) rather than a second's."""
+        newest_allowed = frames[-1].timestamp - self.config.snapshot_guard_s
+        oldest = 0
+        for i, frame in enumerate(frames):
+            if frame.timestamp > newest_allowed:
+                break
+            oldest = i
+        return oldest
+
+    def _forget(self, pending: _Pending) -> None:
+        """Keep of the stable period its first frame (its start and the guard count from it),
+        I⁺ once it came, and the newest frames, which refill the I⁻ buffer at the offset."""
+        post = pending.post
+        i_plus = self._post_frame(pending, last_resort=False)
+        keep = post[self._oldest_candidate(post) :]
+        for frame in (i_plus, post[0]):  # older than the rest, each at most once
+            if frame is not None and all(frame is not kept for kept in keep):
+                keep.insert(0, frame)
+        pending.post = keep
+
     # --- the state machine -------------------------------------------------------------------
 
     def feed(self, frame: Frame) -> EventSnapshot | None:
@@ -197,7 +228,7 @@ class EventMonitor:
             self._quiet_since = frame.timestamp
         if frame.timestamp - self._quiet_since >= self.config.stability_s:
             self.meter.rebaseline(frame)
-            self._quiet.append(frame)
+            self._remember_quiet([frame])
             self._quiet_since = None
             self.phase = Phase.PRE_EVENT
             log.info("baseline taken", frame=frame.frame_number)
@@ -208,7 +239,7 @@ class EventMonitor:
             if pending is not None:
                 self.stats.flickers += 1  # non-quiet, but not for long enough to be an onset
             self._pending = None
-            self._quiet.append(frame)
+            self._remember_quiet([frame])
             return
         if pending is None:
             pre = self._last_quiet_before(frame.timestamp - self.config.snapshot_guard_s)
@@ -219,6 +250,11 @@ class EventMonitor:
             log.info(
                 "event onset", onset_frame=pending.start_frame, onset_t=round(pending.start_t, 3)
             )
+
+    def _remember_quiet(self, frames: Sequence[Frame]) -> None:
+        self._quiet.extend(frames)
+        for _ in range(self._oldest_candidate(self._quiet)):
+            self._quiet.popleft()
 
     def _last_quiet_before(self, t: float) -> Frame | None:
         """I⁻: the newest quiet frame at least the guard before the first busy one, since the
@@ -243,12 +279,15 @@ class EventMonitor:
         if not quiet:
             if self.phase is Phase.POST_EVENT:
                 pending.post.clear()
+                pending.post_seen = 0
                 self.phase = Phase.HUMAN_ACTION
             return None
         if self.phase is Phase.HUMAN_ACTION:
             self.phase = Phase.POST_EVENT
-        if len(pending.post) < self.config.post_buffer_frames:
+        if pending.post_seen < self.config.post_buffer_frames:
             pending.post.append(frame)
+            pending.post_seen += 1
+            self._forget(pending)
         if frame.timestamp - pending.post[0].timestamp < self.config.stability_s:
             return None
         return self._offset(pending, frame)
@@ -259,7 +298,7 @@ class EventMonitor:
         self._pending = None
         self.phase = Phase.PRE_EVENT
         self._quiet.clear()
-        self._quiet.extend(pending.post)
+        self._remember_quiet(pending.post)
         pre = pending.pre
         changed = pre is None or self.meter.scene_changed(pre, post)
         self.meter.rebaseline(post)
