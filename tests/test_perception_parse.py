@@ -23,7 +23,9 @@ from assistd.perception.evaluation import (
     score_map,
     summarise,
 )
+from assistd.perception.geometry import SceneGeometry
 from assistd.perception.parser import Parser, ParseResult
+from assistd.perception.segmenter import Instance, Segmenter
 from assistd.sim.world import Block, World
 from assistd.types import Frame
 
@@ -258,3 +260,49 @@ def test_the_scores_can_fail(
     labels = block_labels(cal, scene.frame.intrinsics, scene.world)
     separate = match_masks([object_map[i].mask for i in ids], labels)
     assert len(match_masks(merged, labels)) < len(separate)
+
+
+class CutsASideFace:
+    """The depth segmenter, with the bottom rows of one block's mask (its side face, below the
+    top in the camera's view) cut off as an instance of their own, ``gap`` rows apart: what a
+    cut across a side face did to an '=' block in the closed loop."""
+
+    def __init__(self, inner: Segmenter, rows: int, gap: int = 0) -> None:
+        self.inner, self.rows, self.gap, self.name = inner, rows, gap, inner.name
+
+    def segment(self, frame: Frame, geometry: SceneGeometry | None = None) -> list[Instance]:
+        first, *rest = self.inner.segment(frame, geometry)
+        y1 = first.box[3]
+        sliver = first.mask.copy()
+        sliver[: y1 - self.rows] = False
+        block = first.mask.copy()
+        block[y1 - self.rows - self.gap :] = False
+        return [Instance.of(block, first.score), Instance.of(sliver, first.score), *rest]
+
+
+def _cut_parser(parser: Parser, rows: int, gap: int = 0) -> Parser:
+    cutting = CutsASideFace(parser.segmenter, rows, gap)
+    return Parser(parser.config, cutting, parser.prior, parser.reader, parser.workspace)
+
+
+def test_a_side_face_cut_off_its_block_joins_it_again(scenes: list[Scene], parser: Parser) -> None:
+    scene = next(s for s in scenes if s.kind == "rotated")
+    whole = parser.parse(scene.frame)
+    cut = _cut_parser(parser, rows=6).parse(scene.frame)
+    assert len(cut) == len(whole)
+    for i in whole.ids():  # the same objects, measured the same
+        match = min(cut.ids(), key=lambda j: np.hypot(*np.subtract(cut[j].anchor, whole[i].anchor)))
+        assert np.allclose(cut[match].grasp.point_cam, whole[i].grasp.point_cam, atol=0.001)
+        assert np.allclose(cut[match].size_m, whole[i].size_m, atol=0.002)
+
+
+def test_a_narrow_piece_that_touches_nothing_is_still_an_object(
+    scenes: list[Scene], parser: Parser
+) -> None:
+    """Only a sliver touching a taller object joins it: set 3 rows apart, it stays (a pen on
+    its own is an object, and an obstacle for grounding)."""
+    scene = next(s for s in scenes if s.kind == "rotated")
+    whole = parser.parse(scene.frame)
+    apart = _cut_parser(parser, rows=6, gap=3).parse(scene.frame)
+    assert len(apart) == len(whole) + 1
+    assert min(1000.0 * apart[i].size_m[1] for i in apart.ids()) < 12.0

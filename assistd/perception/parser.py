@@ -25,7 +25,8 @@ from assistd.perception.object_measure import (
     measure_height,
     measure_object,
 )
-from assistd.perception.segmenter import Segmenter, make_segmenter
+from assistd.perception.segmenter import Instance, Segmenter, make_segmenter
+from assistd.perception.slivers import absorb_slivers
 from assistd.perception.symbols import Reading, SymbolReader, rectify_top
 from assistd.types import Frame, ObjectMap
 
@@ -120,17 +121,11 @@ class Parser:
         timings["segment_ms"] = _ms(start)
 
         mark = time.perf_counter()
-        heights = [measure_height(geo, inst) for inst in instances]
-        known = [h for h in heights if h is not None]
-        fallback = float(np.median(known)) if known else FALLBACK_HEIGHT_M
-        clearance = self.config.grasp_clearance_mm / 1000.0
-        surfaces = SurfaceMaps.compute(frame, geo, instances)
-        objects = [
-            obj
-            for inst, h in zip(instances, heights, strict=True)
-            if (obj := measure_object(geo, surfaces, inst, h, fallback, clearance)) is not None
-            and self._in_workspace(obj)
-        ]
+        measured = self._measure(frame, geo, instances)
+        merged = absorb_slivers(instances, measured, self.config.min_object_mm / 1000.0)
+        if merged is not None:  # a block's side cut off it: measure the block whole
+            instances, measured = merged, self._measure(frame, geo, merged)
+        objects = [obj for obj in measured if obj is not None and self._in_workspace(obj)]
         timings["measure_ms"] = _ms(mark)
 
         mark = time.perf_counter()
@@ -155,6 +150,20 @@ class Parser:
             **{k: round(v, 1) for k, v in timings.items()},
         )
         return ParseResult(object_map, geo, objects, readings, timings)
+
+    def _measure(
+        self, frame: Frame, geo: SceneGeometry, instances: list[Instance]
+    ) -> list[MeasuredObject | None]:
+        """Each instance's top, footprint and grasp (None: nothing measurable)."""
+        heights = [measure_height(geo, inst) for inst in instances]
+        known = [h for h in heights if h is not None]
+        fallback = float(np.median(known)) if known else FALLBACK_HEIGHT_M
+        clearance = self.config.grasp_clearance_mm / 1000.0
+        surfaces = SurfaceMaps.compute(frame, geo, instances)
+        return [
+            measure_object(geo, surfaces, inst, h, fallback, clearance)
+            for inst, h in zip(instances, heights, strict=True)
+        ]
 
     def read_symbol(self, frame: Frame, obj: MeasuredObject) -> Reading:
         crop = rectify_top(frame.color, obj.top_corners_px)
