@@ -1050,4 +1050,7 @@ def version() -> None:
 
 
 def main() -> None:
+    from assistd.allocator import tune_malloc
+
+    tune_malloc()  # before the daemon's threads start their arenas (see assistd/allocator.py)
     app()

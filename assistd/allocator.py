@@ -1,0 +1,57 @@
+"""glibc's malloc, tuned for a daemon that passes 1.5 MB frames around at 30 FPS.
+
+Left at its defaults, glibc serves blocks above 128 KiB by mmap only until the first such
+block is freed; then it raises that threshold to the freed block's size, and frames, depth
+images and object masks come from its heaps from then on. Each thread that allocates gets
+an arena of its own (up to eight per core). The frames live for different times (the
+monitor's buffers, the event in hand, the files being written), the holes they leave are
+reused piecemeal, and the heaps only grow: in a 30-minute soak the daemon's resident memory
+rose by 40-80 MB while the memory in use stayed flat (glibc's ``mallinfo2``: 60-80 MB of
+the heaps free, in pieces, and still resident; ``malloc_trim`` gave little back).
+
+Two settings, made before any thread starts, stop it:
+
+* ``M_MMAP_THRESHOLD`` fixed at 256 KiB: every block that large is mapped when allocated
+  and unmapped when freed, so frames and masks never fragment a heap. A frame costs a few
+  hundred page faults, well under 1 % of a core at 30 FPS.
+* ``M_ARENA_MAX`` 2: the daemon's threads mostly take turns on the GIL, so more arenas buy
+  no speed, only more heaps to fragment.
+
+A user's own ``MALLOC_MMAP_THRESHOLD_`` or ``MALLOC_ARENA_MAX`` in the environment wins (glibc
+reads them at start-up; they are not overridden). Other C libraries (musl) are left alone.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+
+M_MMAP_THRESHOLD = -3
+M_ARENA_MAX = -8
+MMAP_THRESHOLD_BYTES = 256 * 1024
+ARENA_MAX = 2
+
+
+def tune_malloc() -> dict[str, int]:
+    """Apply the settings above to this process; returns those applied (empty where the C
+    library is not glibc, or the environment already chose)."""
+    if not sys.platform.startswith("linux"):
+        return {}
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+        libc.gnu_get_libc_version  # noqa: B018 - glibc only: musl has mallopt as a no-op stub
+    except (OSError, AttributeError):
+        return {}
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    applied: dict[str, int] = {}
+    wanted = (
+        ("MALLOC_MMAP_THRESHOLD_", M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES),
+        ("MALLOC_ARENA_MAX", M_ARENA_MAX, ARENA_MAX),
+    )
+    for variable, option, value in wanted:
+        if variable not in os.environ and mallopt(option, value) == 1:
+            applied[variable] = value
+    return applied
