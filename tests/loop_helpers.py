@@ -40,6 +40,7 @@ def write_loop_config(
     planner: str = 'kind = "rules"',
     scenario: str = "demo",
     person_wait_s: float = 30.0,
+    speed: float = 8.0,
     extra: str = "",
 ) -> Path:
     """A closed-loop config on the simulator with short timeouts everywhere.
@@ -55,7 +56,7 @@ kind = "sim"
 scenario = "{scenario}"
 seed = 0
 fps = 15
-speed = 8.0
+speed = {speed}
 person_wait_s = {person_wait_s}
 
 [planner]
@@ -87,11 +88,13 @@ format = "json"
     return path
 
 
-def openai_planner(base_url: str, *, fallback: str = "none", retries: int = 1) -> str:
+def openai_planner(
+    base_url: str, *, fallback: str = "none", retries: int = 1, read_timeout_s: float = 1.0
+) -> str:
     """A ``[planner]`` body for an OpenAI-compatible endpoint with test-sized timeouts."""
     return (
         f'kind = "openai"\nbase_url = "{base_url}"\nmodel = "test-vlm"\nprovider = "openai"\n'
-        f"connect_timeout_s = 1.0\nread_timeout_s = 1.0\ndeadline_s = 3.0\n"
+        f"connect_timeout_s = 1.0\nread_timeout_s = {read_timeout_s}\ndeadline_s = 3.0\n"
         f"max_retries = {retries}\nretry_backoff_s = 0.05\nretry_backoff_max_s = 0.1\n"
         f'fallback = "{fallback}"'
     )

@@ -80,7 +80,7 @@ async def test_a_model_that_times_out_fails_or_babbles_gets_rejections_and_monit
     # Four events of the demo suite, one fault each until the last: the server answers too late
     # (twice: the call is retried once), answers 500 (twice), answers prose and then, re-asked,
     # broken JSON; then it answers properly and that event is decided as usual.
-    slow = Reply(body=WAIT.body, delay_s=2.5)  # read_timeout_s is 1 s
+    slow = Reply(body=WAIT.body, delay_s=1.5)  # read_timeout_s is 0.5 s
     error = Reply(500, {"error": {"message": "CUDA out of memory"}})
     prose = completion("I would move the five next to the equals sign, I think.")
     broken = completion('{"reasoning": "2+3=5", "goal": "complete", "actions": [{"type": ')
@@ -94,8 +94,11 @@ async def test_a_model_that_times_out_fails_or_babbles_gets_rejections_and_monit
             statuses.append(pipeline.controller.planner_status)
 
     with FakeVLM(script) as vlm:
-        planner = openai_planner(vlm.base_url)
-        config = write_loop_config(tmp_path, planner=planner, person_wait_s=2.0)
+        planner = openai_planner(vlm.base_url, read_timeout_s=0.5)
+        # The two timeouts take about 1.1 s of wall time: at speed 4, 4.4 simulated seconds,
+        # less than the 6.5 s from one of the person's moves to the next (at speed 8, and a sim
+        # keeping up, the next move's event would come first and make the decision stale).
+        config = write_loop_config(tmp_path, planner=planner, person_wait_s=2.0, speed=4.0)
         _, code = await run_loop(config, tmp_path / "s", max_events=4, inject=note_planner_status)
     assert code == 0
     decisions = check_session(tmp_path / "s")
