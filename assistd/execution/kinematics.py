@@ -42,6 +42,7 @@ __all__ = [
     "joint_origins",
     "matrix_to_pose",
     "pose_to_matrix",
+    "rigid_inverse",
 ]
 
 Vec = NDArray[np.float64]
@@ -70,7 +71,7 @@ def _dh(theta: float, d: float, a: float, alpha: float) -> Mat:
     )
 
 
-def _rigid_inverse(t: Mat) -> Mat:
+def rigid_inverse(t: Mat) -> Mat:
     """Inverse of a rotation-and-translation transform: Rᵀ and −Rᵀp, a few times cheaper
     than a general inverse (IK takes a dozen per call)."""
     out = np.eye(4)
@@ -176,7 +177,7 @@ def _ik_candidates(t: Mat, seed_theta6: float) -> Iterable[list[float]]:
     r = math.hypot(p05[0], p05[1])
     if r < abs(d4):
         return
-    t_inv = _rigid_inverse(t)
+    t_inv = rigid_inverse(t)
     phi1, phi2 = math.atan2(p05[1], p05[0]), math.acos(d4 / r)
     for s1 in (1.0, -1.0):
         t1 = phi1 + s1 * phi2 + math.pi / 2
@@ -193,7 +194,7 @@ def _ik_candidates(t: Mat, seed_theta6: float) -> Iterable[list[float]]:
                     (-t_inv[1, 0] * math.sin(t1) + t_inv[1, 1] * math.cos(t1)) / s5v,
                     (t_inv[0, 0] * math.sin(t1) - t_inv[0, 1] * math.cos(t1)) / s5v,
                 )
-            t14 = _rigid_inverse(_link(0, t1)) @ t @ _rigid_inverse(_link(4, t5) @ _link(5, t6))
+            t14 = rigid_inverse(_link(0, t1)) @ t @ rigid_inverse(_link(4, t5) @ _link(5, t6))
             p13 = (t14 @ np.array([0.0, -d4, 0.0, 1.0]))[:3]
             n = float(np.linalg.norm(p13))
             c3 = (n * n - a2 * a2 - a3 * a3) / (2 * a2 * a3)
@@ -204,7 +205,7 @@ def _ik_candidates(t: Mat, seed_theta6: float) -> Iterable[list[float]]:
                 t2 = -math.atan2(p13[1], -p13[0]) + math.asin(
                     max(-1.0, min(1.0, a3 * math.sin(t3) / n))
                 )
-                t34 = _rigid_inverse(_link(1, t2) @ _link(2, t3)) @ t14
+                t34 = rigid_inverse(_link(1, t2) @ _link(2, t3)) @ t14
                 t4 = math.atan2(t34[1, 0], t34[0, 0])
                 yield [t1, t2, t3, t4, t5, t6]
 

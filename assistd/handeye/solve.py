@@ -38,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.errors import CalibrationError
+from assistd.execution.kinematics import rigid_inverse as invert
 from assistd.handeye.marker import project, rotation_angle_deg
 from assistd.handeye.poses import DUPLICATE_DEG, DUPLICATE_MM
 from assistd.types import Intrinsics
@@ -115,13 +116,6 @@ class Solution:
 
 
 # --- small geometry ------------------------------------------------------------------------
-
-
-def invert(t: Matrix) -> Matrix:
-    out = np.eye(4)
-    out[:3, :3] = t[:3, :3].T
-    out[:3, 3] = -t[:3, :3].T @ t[:3, 3]
-    return out
 
 
 def nearest_rotation(m: Matrix) -> Matrix:

@@ -27,10 +27,10 @@ from assistd.config import Config
 from assistd.errors import ArmError, CalibrationError
 from assistd.execution.arm import Arm, Pose
 from assistd.execution.calibration import Calibration
+from assistd.execution.kinematics import rigid_inverse as invert
 from assistd.execution.primitives import SafetyLimits
 from assistd.handeye.camera import Camera
 from assistd.handeye.marker import MarkerDetector, MarkerNotFound
-from assistd.handeye.solve import invert
 from assistd.logs import get_logger
 from assistd.perception.geometry import TablePlane
 from assistd.perception.segmenter import make_segmenter
