@@ -331,6 +331,12 @@ class _Target:
     row_hi: int
 
 
+def simulated_intrinsics(calibration: Calibration, intrinsics: Intrinsics | None) -> Intrinsics:
+    """The simulated camera's model: the one asked for, else the calibration's, else a D435i's
+    colour stream at 640×480 (a render process must answer the same as its renderer)."""
+    return intrinsics or calibration.intrinsics or D435I_COLOR_640X480
+
+
 class Renderer:
     """Renders a :class:`~assistd.sim.world.World` (plus primitives) as a :class:`Frame`."""
 
@@ -343,7 +349,7 @@ class Renderer:
         intrinsics: Intrinsics | None = None,
     ) -> None:
         self.calibration = calibration
-        self.intrinsics = intrinsics or calibration.intrinsics or D435I_COLOR_640X480
+        self.intrinsics = simulated_intrinsics(calibration, intrinsics)
         self.noise = noise if noise is not None else NoiseModel()
         self.seed = seed
         k = self.intrinsics

@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 
 from assistd.errors import SourceError
-from assistd.execution.calibration import D435I_COLOR_640X480, Calibration
+from assistd.execution.calibration import Calibration
 from assistd.logs import get_logger
-from assistd.sim.render import NoiseModel, Primitive, Renderer
+from assistd.sim.render import NoiseModel, Primitive, Renderer, simulated_intrinsics
 from assistd.sim.world import World
 from assistd.types import Frame, Intrinsics
 
@@ -52,7 +52,7 @@ class RenderProcess:
     ) -> None:
         # The renderer's own defaults, without building its tables (tens of MB) here too.
         self.calibration = calibration
-        self.intrinsics = intrinsics or calibration.intrinsics or D435I_COLOR_640X480
+        self.intrinsics = simulated_intrinsics(calibration, intrinsics)
         self.noise = noise if noise is not None else NoiseModel()
         self.seed = seed
         context = multiprocessing.get_context("spawn")
