@@ -184,6 +184,8 @@ def replay(
 
     A session directory holds no video, only each event's snapshots and object map: its events
     are re-planned as recorded (not re-detected), one line each."""
+    if not source.exists():
+        _fail(RecordingError(f"{source}: no such recording or session directory"))
     base = _load(config) if config else Config()
     if (source / "session.json").is_file():
         _replan_session(source, base, planner.value)

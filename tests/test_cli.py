@@ -98,6 +98,26 @@ def test_replay_of_a_broken_file_is_a_clear_error(
     assert words in result.stderr
 
 
+def test_replay_of_a_missing_source_names_it_before_anything_else(tmp_path: Path) -> None:
+    missing = tmp_path / "nothere.db3"
+    result = runner.invoke(app, ["replay", str(missing)])
+    assert result.exit_code == 2
+    assert f"error: {missing}: no such recording or session directory" in result.stderr
+
+
+def test_replay_without_config_says_where_it_looked_for_the_calibration(
+    recording: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The built-in calibration.dir is relative: away from the repo it is not there.
+    monkeypatch.chdir(tmp_path)
+    result = runner.invoke(app, ["replay", str(recording)])
+    assert result.exit_code == 2
+    assert "calibration/camera_to_base.json: calibration file not found" in result.stderr
+    assert f"(looked for in {tmp_path})" in result.stderr
+    assert "--config" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
 def test_run_with_duration_stops_and_records(recording: Path, tmp_path: Path) -> None:
     config = recording_config(tmp_path, recording, real_time=True)
     result = runner.invoke(

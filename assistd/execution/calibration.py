@@ -406,7 +406,13 @@ def _read_json(path: Path) -> Any:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(f"{path}: calibration file not found") from None
+        # A relative path means no config placed it (the built-in calibration.dir): say where
+        # it was looked for and how to point elsewhere.
+        where = "" if path.is_absolute() else f" (looked for in {Path.cwd()})"
+        raise ConfigError(
+            f"{path}: calibration file not found{where}; pass --config with calibration.dir "
+            "set, or run `assistd calibrate`"
+        ) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read calibration file: {exc}") from exc
     try:
