@@ -190,8 +190,8 @@ class PerceptionConfig(Section):
     """A fitted table plane tilted more than this from the calibrated one is refused."""
     min_object_mm: float = Field(default=12.0, gt=0)
     """Side of the smallest object: a piece with less than half that square's area (at the far
-    end of the table) is noise; a narrower piece lower than an object it touches is that
-    object's side face (perception/slivers.py). A thin object on its own (a pen) stays one."""
+    end of the table) is noise. (A side face cut off its block is told by where it stands, not
+    by its size: perception/slivers.py.)"""
     fastsam_conf: float = Field(default=0.4, gt=0, lt=1)
     fastsam_iou: float = Field(default=0.9, gt=0, le=1)
     fastsam_imgsz: int = Field(default=640, ge=32, le=2048)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -24,10 +25,14 @@ from assistd.perception.evaluation import (
     summarise,
 )
 from assistd.perception.geometry import SceneGeometry
+from assistd.perception.object_measure import measure_height
 from assistd.perception.parser import Parser, ParseResult
 from assistd.perception.segmenter import Instance, Segmenter
+from assistd.sim.render import Box, Renderer
 from assistd.sim.world import Block, World
-from assistd.types import Frame
+from assistd.types import Frame, Mask, ObjectMap
+
+Cut = Callable[[Instance, SceneGeometry], tuple[Mask, Mask]]
 
 
 @pytest.fixture(scope="module")
@@ -193,8 +198,11 @@ def test_the_reader_abstains_on_hidden_glyphs(
             else:
                 read += symbol == block.symbol
                 assert symbol in (None, block.symbol)
-        # The cards themselves are objects (they stand above the table) with nothing on them.
-        assert len(result.object_map) > len(scene.world)
+        # The three cards (evaluation.scene_set) stand 12 mm above the blocks: each is an
+        # object at its own height, alone or with the block it covers.
+        top = max(block.top_z for block in scene.world)
+        objects = result.object_map
+        assert sum(objects[i].size_m[2] > top + 0.008 for i in objects.ids()) == 3
     assert seen >= 8 and read >= 15
 
 
@@ -263,37 +271,126 @@ def test_the_scores_can_fail(
 
 
 class CutsASideFace:
-    """The depth segmenter, with the bottom rows of one block's mask (its side face, below the
-    top in the camera's view) cut off as an instance of their own, ``gap`` rows apart: what a
-    cut across a side face did to an '=' block in the closed loop."""
+    """The depth segmenter with part of one block's mask cut off as an instance of its own:
+    what cuts across side faces did to "=" blocks in the closed loop.
 
-    def __init__(self, inner: Segmenter, rows: int, gap: int = 0) -> None:
-        self.inner, self.rows, self.gap, self.name = inner, rows, gap, inner.name
+    ``cut(block, geometry)`` returns the piece's pixels and what the block keeps."""
+
+    def __init__(self, inner: Segmenter, cut: Cut, block: int) -> None:
+        self.inner, self.cut, self.block, self.name = inner, cut, block, inner.name
 
     def segment(self, frame: Frame, geometry: SceneGeometry | None = None) -> list[Instance]:
-        first, *rest = self.inner.segment(frame, geometry)
-        y1 = first.box[3]
-        sliver = first.mask.copy()
-        sliver[: y1 - self.rows] = False
-        block = first.mask.copy()
-        block[y1 - self.rows - self.gap :] = False
-        return [Instance.of(block, first.score), Instance.of(sliver, first.score), *rest]
+        instances = self.inner.segment(frame, geometry)
+        assert geometry is not None
+        block = instances.pop(self.block)
+        piece, rest = self.cut(block, geometry)
+        return [Instance.of(rest, block.score), Instance.of(piece, block.score), *instances]
 
 
-def _cut_parser(parser: Parser, rows: int, gap: int = 0) -> Parser:
-    cutting = CutsASideFace(parser.segmenter, rows, gap)
+def bottom_rows(rows: int, gap: int = 0) -> Cut:
+    """The block's last ``rows`` rows (its front face), ``gap`` rows of it dropped above them."""
+
+    def cut(block: Instance, _: SceneGeometry) -> tuple[Mask, Mask]:
+        y1 = block.box[3]
+        piece, rest = block.mask.copy(), block.mask.copy()
+        piece[: y1 - rows] = False
+        rest[y1 - rows - gap :] = False
+        return piece, rest
+
+    return cut
+
+
+def low_half(side: str) -> Cut:
+    """The block's pixels 4 mm or more below its top on one side of its box: its side faces'
+    corner, a wedge as wide as a small object (the closed loop's 18 x 15 mm piece)."""
+
+    def cut(block: Instance, geometry: SceneGeometry) -> tuple[Mask, Mask]:
+        top = measure_height(geometry, block)
+        assert top is not None
+        piece = block.mask & geometry.valid & (geometry.height_m < top - 0.004)
+        middle = (block.box[0] + block.box[2]) // 2
+        if side == "right":
+            piece[:, :middle] = False
+        else:
+            piece[:, middle:] = False
+        return piece, block.mask & ~piece
+
+    return cut
+
+
+def _cut_parser(parser: Parser, cut: Cut, block: int = 0) -> Parser:
+    cutting = CutsASideFace(parser.segmenter, cut, block)
     return Parser(parser.config, cutting, parser.prior, parser.reader, parser.workspace)
 
 
-def test_a_side_face_cut_off_its_block_joins_it_again(scenes: list[Scene], parser: Parser) -> None:
-    scene = next(s for s in scenes if s.kind == "rotated")
-    whole = parser.parse(scene.frame)
-    cut = _cut_parser(parser, rows=6).parse(scene.frame)
+def _same_objects(cut: ObjectMap, whole: ObjectMap) -> None:
     assert len(cut) == len(whole)
     for i in whole.ids():  # the same objects, measured the same
         match = min(cut.ids(), key=lambda j: np.hypot(*np.subtract(cut[j].anchor, whole[i].anchor)))
         assert np.allclose(cut[match].grasp.point_cam, whole[i].grasp.point_cam, atol=0.001)
         assert np.allclose(cut[match].size_m, whole[i].size_m, atol=0.002)
+
+
+def test_a_side_face_cut_off_its_block_joins_it_again(scenes: list[Scene], parser: Parser) -> None:
+    scene = next(s for s in scenes if s.kind == "rotated")
+    _same_objects(_cut_parser(parser, bottom_rows(6)).parse(scene.frame), parser.parse(scene.frame))
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+@pytest.mark.parametrize("kind", ["rotated", "expression"])
+def test_a_wedge_of_side_faces_as_wide_as_an_object_joins_its_block(
+    scenes: list[Scene], parser: Parser, kind: str, side: str
+) -> None:
+    """Wider than the smallest object (12 mm), so only where it lies tells it is the block's:
+    inside the block's silhouette, between its top and its footprint on the table."""
+    scene = next(s for s in scenes if s.kind == kind)
+    whole = parser.parse(scene.frame)
+    widths = []
+    for block in range(3):
+        cutting = _cut_parser(parser, low_half(side), block)
+        geo = cutting.measure(scene.frame)
+        instances = cutting.segmenter.segment(scene.frame, geo)
+        rest, piece = cutting._measure(scene.frame, geo, instances[:2])
+        assert rest is not None and piece is not None
+        assert piece.size_m[2] < rest.size_m[2] - 0.004  # lower than its block
+        widths.append(1000.0 * piece.size_m[1])
+        _same_objects(cutting.parse(scene.frame), whole)
+    assert max(widths) > 12.0  # the old rule (narrower than the smallest object) missed these
+
+
+def _with_a_pen(scene: Scene, cal: Calibration, length_m: float) -> Frame:
+    """``scene`` rendered again with a pen (8 x 10 mm, ``length_m`` long) lying against its
+    first block, on the side that faces the camera, half a millimetre off."""
+    block = scene.world.block(sorted(scene.world.blocks)[0])
+    centre = np.array([block.x, block.y])
+    camera = cal.T_base_camera[:2, 3]
+    right, up = block.axes()
+    out = max((right, -right, up, -up), key=lambda a: float(np.dot(a, camera - centre)))
+    at = centre + out * (block.size / 2 + 0.004 + 0.0005)
+    pen = Box(
+        centre=(float(at[0]), float(at[1]), block.z + 0.005),
+        size=(0.008, length_m, 0.010),
+        color=(120, 50, 30),
+        yaw=math.atan2(out[1], out[0]),
+    )
+    return Renderer(cal, seed=0).render(scene.world, [pen], frame_number=1)
+
+
+def test_a_pen_lying_against_a_block_stays_an_object(
+    scenes: list[Scene], parser: Parser, cal: Calibration
+) -> None:
+    """Lower than the block, touching it and narrower than any block, as the old rule (narrow
+    and lower) wanted a side face; but it stands beside the block's footprint, not under its
+    top, so every piece the segmenter made of it stays an object (an obstacle for grounding)."""
+    scene = next(s for s in scenes if s.kind == "rotated")
+    frame = _with_a_pen(scene, cal, 0.03)
+    geo = parser.measure(frame)
+    measured = parser._measure(frame, geo, parser.segmenter.segment(frame, geo))
+    pen_pieces = sum(m is not None and m.size_m[2] < 0.02 for m in measured)
+    assert pen_pieces >= 1
+    parsed = parser.parse(frame)
+    assert sum(parsed[i].size_m[2] < 0.02 for i in parsed.ids()) == pen_pieces
+    assert len(parsed) == len(scene.world) + pen_pieces
 
 
 def test_a_narrow_piece_that_touches_nothing_is_still_an_object(
@@ -303,6 +400,6 @@ def test_a_narrow_piece_that_touches_nothing_is_still_an_object(
     its own is an object, and an obstacle for grounding)."""
     scene = next(s for s in scenes if s.kind == "rotated")
     whole = parser.parse(scene.frame)
-    apart = _cut_parser(parser, rows=6, gap=3).parse(scene.frame)
+    apart = _cut_parser(parser, bottom_rows(6, gap=3)).parse(scene.frame)
     assert len(apart) == len(whole) + 1
     assert min(1000.0 * apart[i].size_m[1] for i in apart.ids()) < 12.0

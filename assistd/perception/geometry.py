@@ -138,9 +138,14 @@ def backproject(
 
 
 def intersect_plane(
-    intrinsics: Intrinsics, plane: TablePlane, u: npt.ArrayLike, v: npt.ArrayLike, height: float
+    intrinsics: Intrinsics,
+    plane: TablePlane,
+    u: npt.ArrayLike,
+    v: npt.ArrayLike,
+    height: npt.ArrayLike,
 ) -> F64:
-    """Where the rays through pixels (u, v) meet the plane ``height`` above the table (…×3).
+    """Where the rays through pixels (u, v) meet the plane ``height`` above the table (…×3;
+    one height for all, or one per pixel: then a pixel's measured height gives its point).
 
     This needs no depth, so a region whose depth dropped out can still be placed in 3D once
     its height is known.
@@ -151,7 +156,7 @@ def intersect_plane(
     ry = (np.asarray(v, dtype=np.float64) - k.ppy) / k.fy
     denom = n[0] * rx + n[1] * ry + n[2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = (height - plane.offset) / denom
+        z = (np.asarray(height, dtype=np.float64) - plane.offset) / denom
     return backproject(intrinsics, u, v, np.where(z > 0, z, np.nan))
 
 

@@ -122,7 +122,7 @@ class Parser:
 
         mark = time.perf_counter()
         measured = self._measure(frame, geo, instances)
-        merged = absorb_slivers(instances, measured, self.config.min_object_mm / 1000.0)
+        merged = absorb_slivers(instances, measured, geo, self.config.max_object_height_mm / 1000.0)
         if merged is not None:  # a block's side cut off it: measure the block whole
             instances, measured = merged, self._measure(frame, geo, merged)
         objects = [obj for obj in measured if obj is not None and self._in_workspace(obj)]
