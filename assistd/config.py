@@ -103,7 +103,8 @@ class SimCamera(Section):
     person_wait_s: float | None = Field(default=None, ge=0)
     """How long the scripted person stays idle after finishing an expression before the
     next one (default: the person's own 2.5 s). In the closed loop it must cover the
-    robot's turn: the person waits for the robot, as the paper's protocol has it."""
+    robot's turn: the person waits for the robot, as the paper's protocol has it (and, with
+    the emulated arm bound to the scene, also until the arm has been still for 2 s)."""
     render_process: bool = True
     """Render in a child process (a camera is a device of its own: the renderer must not
     compete with the daemon for its interpreter); false renders in a worker thread."""

@@ -18,6 +18,7 @@ from assistd.execution.arm import OBSERVATION_ANGLES
 from assistd.execution.bench import FAST_SETTINGS
 from assistd.execution.calibration import load_default
 from assistd.execution.primitives import MotionConfig, Primitives, SafetyLimits
+from assistd.sim import arm_binding
 from assistd.sim.arm_binding import arm_primitives, bind_arm, open_scene_arm
 from assistd.sim.clock import RateClock, SceneClock
 from assistd.sim.firmware import EmulatorConfig, MyCobot280Emulator, joint_origins
@@ -150,6 +151,59 @@ def test_the_arm_is_rebound_to_each_new_world() -> None:
         assert scene.world is not old and binding.hooks.world is scene.world
     finally:
         emulator.close()
+
+
+def test_the_next_scenario_waits_while_a_hold_holds() -> None:
+    first = get_scenario("demo", CAL)
+    then = get_scenario("demo-wait", CAL)
+    scene = SimScene(first, fps=5, scale=0.25, calibration=CAL, then=iter([then]))
+    robot_turn = [True]
+    scene.add_hold(lambda: robot_turn[0])
+    cut = scene._episodes[0].end_frame
+    old = scene.world
+    for k in range(cut - 1, cut + 5):  # the person's tail is over, the robot's turn is not
+        scene.render(k)
+        assert scene.world is old, k
+    robot_turn[0] = False
+    scene.render(cut + 5)
+    assert scene.world is not old
+    assert scene._episodes[1].start_frame == cut + 5  # the next scenario starts from there
+
+
+def test_the_arm_holds_the_scene_while_it_moves_and_a_while_after(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The emulator's reported state is replaced by a moving one (its motion is tested
+    above): what is tested is the binding's hold on the scene's cut."""
+    monkeypatch.setattr(arm_binding, "STILL_BEFORE_NEXT_S", 0.3)
+    scene = still_scene(fps=5, scale=0.25)
+    emulator = MyCobot280Emulator(EmulatorConfig(initial_angles=OBSERVATION_ANGLES))
+    try:
+        binding = bind_arm(scene, emulator)
+        scene.render(0)
+        assert not binding.busy()
+        still = emulator.snapshot()
+        monkeypatch.setattr(emulator, "snapshot", lambda: replace(still, moving=True))
+        scene.render(1)
+        assert binding.busy()
+        monkeypatch.setattr(emulator, "snapshot", lambda: still)
+        scene.render(2)
+        assert binding.busy()  # still, but not for long enough
+        time.sleep(0.35)
+        assert not binding.busy()
+    finally:
+        emulator.close()
+
+
+def test_without_an_arm_the_scene_cuts_when_the_tail_ends() -> None:
+    first = get_scenario("demo", CAL)
+    then = get_scenario("demo-wait", CAL)
+    scene = SimScene(first, fps=5, scale=0.25, calibration=CAL, then=iter([then]))
+    cut = scene._episodes[0].end_frame
+    scene.render(cut - 1)
+    old = scene.world
+    scene.render(cut)
+    assert scene.world is not old
 
 
 # --- a pick and place by the real pymycobot, seen in the frames ----------------------------

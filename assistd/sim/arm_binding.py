@@ -11,6 +11,11 @@
   scene's simulated time, so an accelerated source (``camera.speed``) runs the arm as much
   faster as it runs the person, and a frame at simulated time t shows the arm where it is at
   t (to within one frame). Nothing rendering means the arm stands still.
+* **turns** — the scripted person waits for the robot's turn: the scene does not cut to its
+  next scenario while the arm moves, nor until it has been still for
+  :data:`STILL_BEFORE_NEXT_S` of wall time. Wall time, because what the arm waits on between
+  its motions (parsing, grounding, the verifying frame) takes wall time, however fast the
+  simulated clock runs.
 * **frames** — the arm is drawn into every frame, in the same z-buffer as the blocks and the
   person: links as cylinders between the joint origins of the 280's DH chain (forward
   kinematics of the emulator's joint angles), joints as spheres, the gripper as a box on the
@@ -21,6 +26,7 @@
 from __future__ import annotations
 
 import itertools
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +40,9 @@ from assistd.sim.firmware import ArmSnapshot, MyCobot280Emulator
 from assistd.sim.render import BGR, Box, Cylinder, Primitive, Sphere
 from assistd.sim.scene import SimScene
 from assistd.sim.world import World
+
+STILL_BEFORE_NEXT_S = 2.0
+"""Wall seconds the arm must have been still before the person starts the next scenario."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,6 +122,17 @@ class ArmBinding:
         self.hooks = hooks
         self.clock = clock
         self.look = look
+        self._moved_at = -float("inf")
+        """Wall time (monotonic) at which a frame last saw the arm moving."""
+
+    def watch(self, _t: float) -> None:
+        """A before-frame hook: note when the arm moves."""
+        if self.emulator.snapshot().moving:
+            self._moved_at = time.monotonic()
+
+    def busy(self) -> bool:
+        """The scene's hold: the robot's turn is not over (see the module docstring)."""
+        return time.monotonic() - self._moved_at < STILL_BEFORE_NEXT_S
 
     def primitives(self, t: float) -> list[Primitive]:
         """The scene's primitive source: the arm as it is now (``t``: the frame's time)."""
@@ -146,6 +166,8 @@ def bind_arm(
     with scene.lock:
         clock.on_frame(scene.time(max(scene.last_frame, 0)))
         scene.add_before_frame(clock.on_frame)
+        scene.add_before_frame(binding.watch)
+        scene.add_hold(binding.busy)
         scene.add_on_new_world(binding.rebind)
         scene.add_primitive_source(binding.primitives)
         emulator.set_hooks(hooks)

@@ -285,6 +285,7 @@ class SimScene:
         self._primitive_sources: list[Callable[[float], Sequence[Primitive]]] = []
         self._before_frame: list[Callable[[float], None]] = []
         self._on_new_world: list[Callable[[World], None]] = []
+        self._holds: list[Callable[[], bool]] = []
         self._episodes: list[_Episode] = []
         self._plan_episode(scenario, steps, start_frame=0)
         self._current = 0
@@ -310,6 +311,11 @@ class SimScene:
         """Run ``hook(world)`` under :attr:`lock` when a scene cut replaces the world, so
         code bound to the old one (the arm's world hooks) can rebind."""
         self._on_new_world.append(hook)
+
+    def add_hold(self, hold: Callable[[], bool]) -> None:
+        """While ``hold()`` is true when the person's idle tail ends, the next scenario waits:
+        the person waits for the robot's turn (the arm's binding holds while the arm moves)."""
+        self._holds.append(hold)
 
     # --- state --------------------------------------------------------------------------
 
@@ -390,7 +396,13 @@ class SimScene:
         self._last_frame = frame
         while True:
             episode = self._episodes[self._current]
-            if frame < episode.end_frame or not self._ensure_next():
+            if frame < episode.end_frame:
+                return
+            last_planned = self._current + 1 == len(self._episodes)
+            if last_planned and self._then is not None and any(h() for h in self._holds):
+                episode.end_frame = frame + 1  # the person stays idle a frame longer
+                return
+            if not self._ensure_next():
                 return
             self._current += 1
             self._missed += self._actor.missed
