@@ -45,6 +45,14 @@ def still_scene(*, fps: int = 30, scale: float = 1.0) -> SimScene:
     )
 
 
+def two_scenarios() -> SimScene:
+    """The demo scenario, then a cut to "demo-wait" when its person's idle tail ends."""
+    then = get_scenario("demo-wait", CAL)
+    return SimScene(
+        get_scenario("demo", CAL), fps=5, scale=0.25, calibration=CAL, then=iter([then])
+    )
+
+
 def pose_of(angles: tuple[float, ...]) -> list[tuple[float, float, float]]:
     return [(x / 1000, y / 1000, z / 1000) for x, y, z in joint_origins(angles)]
 
@@ -138,9 +146,7 @@ def test_arm_motion_runs_on_the_scenes_simulated_time() -> None:
 
 
 def test_the_arm_is_rebound_to_each_new_world() -> None:
-    first = get_scenario("demo", CAL)
-    then = get_scenario("demo-wait", CAL)
-    scene = SimScene(first, fps=5, scale=0.25, calibration=CAL, then=iter([then]))
+    scene = two_scenarios()
     emulator = MyCobot280Emulator(EmulatorConfig(initial_angles=OBSERVATION_ANGLES))
     try:
         binding = bind_arm(scene, emulator)
@@ -154,9 +160,7 @@ def test_the_arm_is_rebound_to_each_new_world() -> None:
 
 
 def test_the_next_scenario_waits_while_a_hold_holds() -> None:
-    first = get_scenario("demo", CAL)
-    then = get_scenario("demo-wait", CAL)
-    scene = SimScene(first, fps=5, scale=0.25, calibration=CAL, then=iter([then]))
+    scene = two_scenarios()
     robot_turn = [True]
     scene.add_hold(lambda: robot_turn[0])
     cut = scene._episodes[0].end_frame
@@ -196,9 +200,7 @@ def test_the_arm_holds_the_scene_while_it_moves_and_a_while_after(
 
 
 def test_without_an_arm_the_scene_cuts_when_the_tail_ends() -> None:
-    first = get_scenario("demo", CAL)
-    then = get_scenario("demo-wait", CAL)
-    scene = SimScene(first, fps=5, scale=0.25, calibration=CAL, then=iter([then]))
+    scene = two_scenarios()
     cut = scene._episodes[0].end_frame
     scene.render(cut - 1)
     old = scene.world
