@@ -25,6 +25,7 @@ from pydantic import (
     SecretStr,
     ValidationError,
     ValidationInfo,
+    field_validator,
     model_validator,
 )
 
@@ -135,6 +136,18 @@ class SimCamera(Section):
     render_process: bool = True
     """Render in a child process (a camera is a device of its own: the renderer must not
     compete with the daemon for its interpreter); false renders in a worker thread."""
+    block_font: str | None = None
+    """Print every scenario's blocks in this face (e.g. ``"DkgHandwriting Regular"``, a name
+    from ``assistd/data/fonts/faces.json``) instead of each scenario's seeded choice."""
+
+    @field_validator("block_font")
+    @classmethod
+    def _known_font(cls, name: str | None) -> str | None:
+        from assistd.sim.typefaces import typeface
+
+        if name is not None:
+            typeface(name)  # ValueError naming the known faces
+        return name
 
 
 CameraConfig = Annotated[RealSenseCamera | RecordingCamera | SimCamera, Field(discriminator="kind")]

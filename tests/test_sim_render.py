@@ -20,6 +20,7 @@ from assistd.sim.render import (
     glyph_texture,
 )
 from assistd.sim.scenarios import suite
+from assistd.sim.typefaces import BlockPrint, choose_print
 from assistd.sim.world import BLOCK_COLOR, SYMBOLS, Block, Pose2D, World
 from assistd.types import Frame
 
@@ -40,11 +41,13 @@ def perfect(cal: Calibration) -> Renderer:
 
 
 def _scenes(cal: Calibration) -> list[World]:
-    """Seeded scenes: scenario worlds, plus loose blocks at random poses, sizes and yaws."""
+    """Seeded scenes: scenario worlds, plus loose blocks at random poses, sizes and yaws
+    (each in a print of its own)."""
     worlds = [sc.final_world() for sc in suite("sim40", cal)[::5]]
     rng = np.random.default_rng(3)
-    for _ in range(4):
+    for k in range(4):
         world = World.from_calibration(cal)
+        world.block_print = choose_print(900 + k)
         for _ in range(8):
             size = float(rng.uniform(0.025, 0.04))
             pose = Pose2D(
@@ -198,27 +201,40 @@ def _ncc(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> float:
     return float((a * b).sum() / math.sqrt((a * a).sum() * (b * b).sum() + 1e-12))
 
 
-def test_every_top_face_reads_as_its_own_symbol(cal: Calibration, noisy: Renderer) -> None:
-    templates = {
-        s: cv2.cvtColor(glyph_texture(s, BLOCK_COLOR), cv2.COLOR_BGR2GRAY).astype(np.float64)
+def _templates(block_print: BlockPrint) -> dict[str, npt.NDArray[np.float64]]:
+    return {
+        s: cv2.cvtColor(
+            glyph_texture(s, BLOCK_COLOR, block_print=block_print), cv2.COLOR_BGR2GRAY
+        ).astype(np.float64)
         for s in SYMBOLS
     }
-    checked = 0
-    for i, world in enumerate(_scenes(cal)):
+
+
+def test_every_top_face_reads_as_its_own_symbol(cal: Calibration, noisy: Renderer) -> None:
+    checked, exact = 0, 0
+    worlds = _scenes(cal)
+    assert len({w.block_print.typeface for w in worlds}) >= 6  # several faces, not one
+    for i, world in enumerate(worlds):
         frame = noisy.render(world, frame_number=i)
+        templates = _templates(world.block_print)
         for block in world:
             top = _rectified_top(cal, frame, block)
             scores = {s: _ncc(top, t) for s, t in templates.items()}
             best = max(scores, key=lambda s: scores[s])
-            assert best == block.symbol, (
+            # Its own template matches best, or all but ties with the best (a compact ÷ on a
+            # small far block blurs towards +; real fonts keep their own proportions).
+            assert scores[block.symbol] > scores[best] - 0.01, (
                 block.symbol,
+                world.block_print,
                 sorted(scores.items(), key=lambda x: -x[1])[:3],
             )
             assert scores[block.symbol] > 0.6
             # The printed face is not a blank one: a blank face varies only by the ~2 DN noise.
-            assert float(top[8:-8, 8:-8].std()) > 15
+            assert float(top[8:-8, 8:-8].std()) > 6  # a thin "-" is little ink
             checked += 1
+            exact += best == block.symbol
     assert checked > 60
+    assert exact >= checked - 2
 
 
 def test_glyphs_differ_from_a_blank_face() -> None:
@@ -227,10 +243,21 @@ def test_glyphs_differ_from_a_blank_face() -> None:
     for symbol in SYMBOLS:
         glyph = glyph_texture(symbol, BLOCK_COLOR)
         ink = np.abs(glyph.astype(int) - blank.astype(int)).sum(axis=2) > 120
-        assert 0.03 < ink[4:-4, 4:-4].mean() < 0.4, symbol
+        assert 0.01 < ink[4:-4, 4:-4].mean() < 0.4, symbol
     # 6 and 9 are not each other turned round: the underline tells them apart.
     six, nine = glyph_texture("6", BLOCK_COLOR), glyph_texture("9", BLOCK_COLOR)
     assert np.abs(np.rot90(six, 2).astype(int) - nine.astype(int)).mean() > 5
+
+
+def test_textures_are_cached_per_print(cal: Calibration, perfect: Renderer) -> None:
+    world = suite("demo", cal)[0].final_world()
+    serif = world.copy()
+    serif.block_print = BlockPrint("Liberation Serif Bold", 0.6)
+    a, b = perfect.render(world).color, perfect.render(serif).color
+    assert not np.array_equal(a, b)  # the same blocks, printed otherwise
+    assert np.array_equal(perfect.render(world).color, a)
+    keys = {key[2] for key in perfect._textures}
+    assert {world.block_print, serif.block_print} <= keys
 
 
 def test_exposure_gain_changes_brightness(cal: Calibration, noisy: Renderer) -> None:

@@ -147,7 +147,10 @@ def _with_sim_intrinsics(calibration: CalibrationConfig) -> CalibrationConfig:
 
 
 def _trial_config(base: Config, scenario: Scenario, mode: Mode, settings: EvalSettings) -> Config:
-    camera = SimCamera(scenario=scenario.id, seed=settings.seed, speed=settings.speed)
+    font = base.camera.block_font if isinstance(base.camera, SimCamera) else None
+    camera = SimCamera(
+        scenario=scenario.id, seed=settings.seed, speed=settings.speed, block_font=font
+    )
     monitor: MonitorConfig = base.monitor.model_copy(
         update={"mode": "always_on" if mode == "always_on" else "event"}
     )
@@ -187,6 +190,7 @@ async def run_trial(
         seed=settings.seed,
         calibration=calibration,
         style=HumanStyle.person(settings.seed, tail_s=40.0),
+        block_font=config.camera.block_font,
     )
     source = SimSource(config.camera, calibration=calibration, continuous=False, scene=scene)
     session = SessionRecorder(out_dir / "trials" / trial_id.replace("@", "_"), config, "eval")

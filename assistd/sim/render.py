@@ -8,8 +8,10 @@ Speed. The table's colour (wood, tray mat, tape marks, lighting) and depth are c
 a frame copies them and rasterises only what sits on the table: every face is a convex planar
 polygon filled with ``cv2.fillConvexPoly`` inside its own bounding box, with per-pixel depth
 from the face's plane (exact under a pinhole camera) and a z-buffer test; block tops are
-textured with ``cv2.warpPerspective`` of a pre-drawn glyph. Noise comes from banks drawn once
-and windowed at a random offset per frame, so no full-frame random numbers are drawn per frame.
+textured with ``cv2.warpPerspective`` of a pre-drawn glyph, printed in the world's
+:class:`~assistd.sim.typefaces.BlockPrint` (a real font; cached per symbol, colour and print).
+Noise comes from banks drawn once and windowed at a random offset per frame, so no full-frame
+random numbers are drawn per frame.
 
 Imperfections, after a D435i at 0.5–0.7 m (see :class:`NoiseModel`): Gaussian colour noise,
 a per-frame exposure gain, slight optical blur; depth noise σ = s·z²/(f·B) from the stereo
@@ -34,7 +36,8 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.execution.calibration import D435I_COLOR_640X480, Calibration, Rect
-from assistd.sim.world import OPERATORS, Block, World
+from assistd.sim.typefaces import BlockPrint, print_top
+from assistd.sim.world import Block, World
 from assistd.types import Frame, Intrinsics
 
 FloatArray = npt.NDArray[np.float64]
@@ -171,57 +174,15 @@ Primitive = Box | Cylinder | Sphere | Polygon | TexturedQuad
 # --- glyphs ---------------------------------------------------------------------------------
 
 _TEXTURE_PX = 64
-_INK_DIGIT: BGR = (70, 38, 22)  # dark navy
-_INK_OPERATOR: BGR = (38, 32, 160)  # deep red: operators stand out from digits
 
 
-def glyph_texture(symbol: str, face: BGR, size: int = _TEXTURE_PX) -> npt.NDArray[np.uint8]:
-    """The printed top face of a block: the symbol upright, reading left→right.
-
-    Drawn with OpenCV's Hershey font (digits) and strokes (operators) at 4× and area-averaged
-    down, so edges are anti-aliased. 6 and 9 are underlined so a rotated block stays readable.
-    """
-    big = size * 4
-    img = np.empty((big, big, 3), np.uint8)
-    img[:] = face
-    ink = _INK_OPERATOR if symbol in OPERATORS or symbol == "=" else _INK_DIGIT
-    stroke = big // 11
-    c = big // 2
-    arm = int(big * 0.26)
-    aa = cv2.LINE_AA
-    if symbol.isdigit():
-        font = cv2.FONT_HERSHEY_SIMPLEX
-        thickness = big // 13
-        scale = cv2.getFontScaleFromHeight(font, int(big * 0.6), thickness)
-        (w, h), _ = cv2.getTextSize(symbol, font, scale, thickness)
-        org = ((big - w) // 2, (big + h) // 2 - (big // 24 if symbol in "69" else 0))
-        cv2.putText(img, symbol, org, font, scale, ink, thickness, aa)
-        if symbol in "69":
-            y = org[1] + big // 11
-            cv2.line(img, (c - arm // 2, y), (c + arm // 2, y), ink, big // 22, aa)
-    elif symbol in "+-=":
-        if symbol in "+-":
-            cv2.line(img, (c - arm, c), (c + arm, c), ink, stroke, aa)
-        if symbol == "+":
-            cv2.line(img, (c, c - arm), (c, c + arm), ink, stroke, aa)
-        if symbol == "=":
-            gap = big // 9
-            for dy in (-gap, gap):
-                cv2.line(img, (c - arm, c + dy), (c + arm, c + dy), ink, stroke, aa)
-    elif symbol == "*":
-        d = int(arm * 0.78)
-        cv2.line(img, (c - d, c - d), (c + d, c + d), ink, stroke, aa)
-        cv2.line(img, (c - d, c + d), (c + d, c - d), ink, stroke, aa)
-    elif symbol == "/":
-        cv2.line(img, (c - arm, c), (c + arm, c), ink, int(stroke * 0.85), aa)
-        for dy in (-int(arm * 0.72), int(arm * 0.72)):
-            cv2.circle(img, (c, c + dy), int(stroke * 0.75), ink, -1, aa)
-    else:
-        raise ValueError(f"no glyph for symbol {symbol!r}")
-    # A slightly darker rim: the bevelled edge of a wooden block.
-    rim = tuple(int(v * 0.82) for v in face)
-    cv2.rectangle(img, (0, 0), (big - 1, big - 1), rim, big // 20)
-    return cast(U8, cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA))
+def glyph_texture(
+    symbol: str, face: BGR, size: int = _TEXTURE_PX, block_print: BlockPrint | None = None
+) -> npt.NDArray[np.uint8]:
+    """The printed top face of a block: the symbol upright, reading left→right, in a real
+    font (``block_print``, default :class:`~assistd.sim.typefaces.BlockPrint`); see
+    :func:`assistd.sim.typefaces.print_top`."""
+    return print_top(symbol, face, block_print, size)
 
 
 # --- the table ------------------------------------------------------------------------------
@@ -366,7 +327,7 @@ class Renderer:
         self._fx, self._fy, self._ppx, self._ppy = k.fx, k.fy, k.ppx, k.ppy
         self._focal = np.array([k.fx, k.fy])
         self._centre = np.array([k.ppx, k.ppy])
-        self._textures: dict[tuple[str, BGR], npt.NDArray[np.uint8]] = {}
+        self._textures: dict[tuple[str, BGR, BlockPrint], npt.NDArray[np.uint8]] = {}
         n = _TEXTURE_PX
         self._tex_src = {
             n: np.array(
@@ -449,7 +410,7 @@ class Renderer:
         for block in blocks:
             self._block_shadow(target, block, world.table_z)
         for block in blocks:
-            self._block(target, block)
+            self._block(target, block, world.block_print)
         for prim in primitives:
             self._primitive(target, prim)
         color = self._finish_color(target.color, rng, gain)
@@ -465,15 +426,15 @@ class Renderer:
 
     # --- blocks -------------------------------------------------------------------------
 
-    def _texture(self, symbol: str, face: BGR) -> npt.NDArray[np.uint8]:
-        key = (symbol, face)
+    def _texture(self, symbol: str, face: BGR, block_print: BlockPrint) -> npt.NDArray[np.uint8]:
+        key = (symbol, face, block_print)
         if key not in self._textures:
             shade = _AMBIENT + _DIFFUSE * float(_LIGHT_BASE[2])
-            lit = tuple(min(255, int(v * shade)) for v in face)
-            self._textures[key] = glyph_texture(symbol, (int(lit[0]), int(lit[1]), int(lit[2])))
+            b, g, r = (min(255, int(v * shade)) for v in face)
+            self._textures[key] = print_top(symbol, (b, g, r), block_print, _TEXTURE_PX)
         return self._textures[key]
 
-    def _block(self, target: _Target, block: Block) -> None:
+    def _block(self, target: _Target, block: Block, block_print: BlockPrint) -> None:
         corners = block.corners()
         cam = corners @ self._r_cb.T + self._t_cb
         # Brightness of the lens vignette at the block (baked into the table per pixel).
@@ -483,7 +444,7 @@ class Renderer:
         vignette = float(self._vignette[v, u])
         up_n = np.array([0.0, 0.0, 1.0])
         if float(up_n @ (self._cam_pos - corners[4])) > 0:
-            texture = self._texture(block.symbol, block.color)
+            texture = self._texture(block.symbol, block.color, block_print)
             top = cam[[7, 6, 5, 4]]  # texture TL, TR, BR, BL = footprint corners 3, 2, 1, 0
             colour = self._face_colour(block.color, up_n, vignette)
             self._face(target, top, self._r_cb @ up_n, colour, texture, vignette)

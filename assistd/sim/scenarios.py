@@ -30,6 +30,7 @@ from typing import Literal
 import numpy as np
 
 from assistd.execution.calibration import Calibration, Rect, load_default
+from assistd.sim.typefaces import BlockPrint, choose_print
 from assistd.sim.world import BLOCK_HEIGHT_M, BLOCK_SIZE_M, Pose2D, World
 
 Label = Literal["solvable", "unsolvable"]
@@ -104,13 +105,20 @@ class Scenario:
     def solvable(self) -> bool:
         return self.label == "solvable"
 
-    def initial_world(self, seed: int | None = None) -> World:
-        """A fresh world in the scenario's starting state (placement noise seeded by ``seed``)."""
+    def block_print(self, typeface: str | None = None) -> BlockPrint:
+        """How this scenario's blocks are printed: chosen from its own seed (one print per
+        scenario, whatever the scene's seed); ``typeface`` forces the face."""
+        return choose_print(self.seed, typeface)
+
+    def initial_world(self, seed: int | None = None, *, typeface: str | None = None) -> World:
+        """A fresh world in the scenario's starting state (placement noise seeded by ``seed``),
+        printed in :meth:`block_print` (``typeface`` forces the face)."""
         world = World(
             table_z=self.table_z,
             regions={"work_area": self.work_area, "candidate_tray": self.candidate_tray},
             reading_dir=self.reading_dir,
             seed=self.seed if seed is None else seed,
+            block_print=self.block_print(typeface),
         )
         for spec in self.blocks:
             world.add_block(
@@ -122,9 +130,9 @@ class Scenario:
             )
         return world
 
-    def final_world(self, seed: int | None = None) -> World:
+    def final_world(self, seed: int | None = None, *, typeface: str | None = None) -> World:
         """The world after the human's actions (blocks put down exactly at the targets)."""
-        world = self.initial_world(seed)
+        world = self.initial_world(seed, typeface=typeface)
         for action in self.actions:
             world.move_block(action.block_id, action.target)
         return world

@@ -55,6 +55,7 @@ from assistd.sim.human import (
 from assistd.sim.render import NoiseModel, Primitive, Renderer
 from assistd.sim.render_process import RenderProcess
 from assistd.sim.scenarios import SUITES, Scenario, get_scenario, suite
+from assistd.sim.typefaces import typeface
 from assistd.sim.world import Pose2D, World
 from assistd.types import Frame, Intrinsics
 
@@ -261,15 +262,21 @@ class SimScene:
         scale: float = 1.0,
         renderer: Renderer | RenderProcess | None = None,
         then: Iterable[Scenario] | None = None,
+        block_font: str | None = None,
     ) -> None:
         """``steps`` scripts the first scenario (default: its actions as moves, hesitating
         with ``style.hesitation_prob``); scenarios from ``then`` follow, each after the
         previous one's tail idle, with the default script. ``scale`` renders smaller frames
-        (intrinsics scaled alike); ignored when a ``renderer`` is given."""
+        (intrinsics scaled alike); ignored when a ``renderer`` is given. Each scenario's
+        blocks are printed in its own seeded print; ``block_font`` (a face name, see
+        :func:`~assistd.sim.typefaces.names`) forces the face for all of them."""
         if fps <= 0:
             raise ValueError(f"fps must be positive (got {fps})")
+        if block_font is not None:
+            typeface(block_font)  # an unknown name fails here, not at the first frame
         self.fps = fps
         self.seed = seed
+        self.block_font = block_font
         self.calibration = calibration or load_default()
         if renderer is None:
             base = self.calibration.resolve_intrinsics()
@@ -289,7 +296,7 @@ class SimScene:
         self._episodes: list[_Episode] = []
         self._plan_episode(scenario, steps, start_frame=0)
         self._current = 0
-        self._world = scenario.initial_world(seed)
+        self._world = scenario.initial_world(seed, typeface=block_font)
         self._actor = HumanActor(self._episodes[0].timeline)
         self._missed: list[int] = []
         self._last_frame = -1
@@ -407,7 +414,7 @@ class SimScene:
             self._current += 1
             self._missed += self._actor.missed
             nxt = self._episodes[self._current]
-            self._world = nxt.scenario.initial_world(self.seed)
+            self._world = nxt.scenario.initial_world(self.seed, typeface=self.block_font)
             self._actor = HumanActor(nxt.timeline)
             for hook in self._on_new_world:
                 hook(self._world)
@@ -427,7 +434,7 @@ class SimScene:
             steps = steps_for([(a.block_id, a.target) for a in scenario.actions], self.style, key)
         first_index = sum(len(e.actions) for e in self._episodes)
         timeline = plan_human(
-            scenario.initial_world(self.seed),
+            scenario.initial_world(self.seed, typeface=self.block_font),
             steps,
             self.view,
             style=self.style,
@@ -588,4 +595,5 @@ def _snapshot(world: World) -> World:
         physics=world.physics,
         seed=world.seed,
         blocks={i: replace(b) for i, b in world.blocks.items()},
+        block_print=world.block_print,
     )

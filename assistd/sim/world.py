@@ -13,6 +13,10 @@ Yaw. A block's ``yaw`` is the direction, about +z from base +x, in which its pri
 upright in the camera image when its yaw points image-right (see
 :meth:`~assistd.execution.calibration.Calibration.image_axes_on_table`).
 
+Print. How the symbols are printed (face, size, the forms of × ÷ −) is the world's
+:attr:`World.block_print`, one for all its blocks: a scenario's is chosen from the scenario's
+seed (:meth:`~assistd.sim.scenarios.Scenario.initial_world`), and the renderer draws with it.
+
 Arm hooks. The arm emulator tells the world about its gripper's tool point (the midpoint
 between the fingertips, base frame) through :meth:`World.gripper_close`,
 :meth:`World.gripper_moved` and :meth:`World.gripper_open`: closing within tolerance over a
@@ -31,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.execution.calibration import Calibration, Rect
+from assistd.sim.typefaces import BlockPrint
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -155,6 +160,8 @@ class World:
     physics: Physics = field(default_factory=Physics)
     seed: int = 0
     blocks: dict[int, Block] = field(default_factory=dict)
+    block_print: BlockPrint = field(default_factory=BlockPrint)
+    """How every block's symbol is printed (see :mod:`assistd.sim.typefaces`)."""
     _held: _Held | None = field(default=None, repr=False)
     _rng: np.random.Generator = field(init=False, repr=False)
 

@@ -156,6 +156,7 @@ class SimSource:
             style=style,
             renderer=renderer,
             then=stream if self._continuous else None,
+            block_font=cfg.block_font,
         )
 
     async def _when_due(self, t: float) -> None:
