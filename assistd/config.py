@@ -241,12 +241,15 @@ class PerceptionConfig(Section):
     id_match_mm: float = Field(default=8.0, gt=0)
     """An object whose top centre moved less than this since the previous map keeps its ID."""
     symbol_templates: ConfigPath | None = None
-    """Folder of glyph images named by symbol (``0.png``…, ``plus.png``, ``minus.png``,
-    ``times.png``, ``divide.png``, ``equals.png``); None renders them from a font."""
-    symbol_min_confidence: float = Field(default=0.5, ge=0, le=1)
+    """Folder of a user's own block faces named by symbol (``0.png``…, ``plus.png``,
+    ``minus.png``, ``times.png``, ``divide.png``, ``equals.png``), matched before the default
+    reader; None: ``symbols/`` in the calibration folder when ``assistd calibrate symbols``
+    has written it there, else the default reader alone."""
+    symbol_min_confidence: float = Field(default=0.8, ge=0, le=1)
     """Below this the symbol reader abstains (``symbol = None``)."""
-    symbol_upright_bonus: float = Field(default=0.015, ge=0, le=0.03)
-    """Preference for glyphs that read upright in the image (settles 6 against 9)."""
+    symbol_prefer_upright: bool = True
+    """Blocks are put down to read upright in the image: a face whose turns read as two
+    symbols (an un-underlined 6 is a 9 upside down) is read as it lies, not abstained on."""
     payload_crop: Literal["workspace", "none"] = "workspace"
     """Cut the images sent to the planner to the calibrated workspace (the person and the
     room beyond the table stay on the robot), or send whole frames."""

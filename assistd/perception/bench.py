@@ -55,7 +55,7 @@ def bench_segment(
         segment_ms: list[float] = []
         parse_ms: list[float] = []
         scores = []
-        legible = correct = occluded = abstained = wrong_occluded = 0
+        legible = correct = misread = occluded = abstained = wrong_occluded = 0
         for scene in scenes:
             best = math.inf
             for _ in range(max(repeat, 1)):
@@ -85,6 +85,7 @@ def bench_segment(
                 else:
                     legible += 1
                     correct += symbol == truth
+                    misread += symbol is not None and symbol != truth
     finally:
         cv2.setNumThreads(threads)
         _torch_threads(backend, torch_threads)
@@ -109,6 +110,7 @@ def bench_segment(
         "grasp_error_mm_max": _round(summary.grasp_error_mm_max),
         "symbols_legible": legible,
         "symbol_accuracy": round(correct / legible, 4) if legible else None,
+        "symbols_misread": misread,
         "symbols_occluded": occluded,
         "occluded_abstained": abstained,
         "occluded_misread": wrong_occluded,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from assistd.perception.object_measure import (
 )
 from assistd.perception.segmenter import Instance, Segmenter, make_segmenter
 from assistd.perception.slivers import absorb_slivers
-from assistd.perception.symbols import Reading, SymbolReader, rectify_top
+from assistd.perception.symbols import TAUGHT_DIR, Reading, SymbolReader, rectify_top
 from assistd.types import Frame, ObjectMap
 
 _log = get_logger("assistd.perception.parser")
@@ -85,21 +86,20 @@ class Parser:
         """The configured backend and symbol templates; FastSAM weights are checked here."""
         perception = config.perception
         prior = TablePlane.from_calibration(calibration)
-        if perception.symbol_templates is not None:
+        templates = symbol_templates_dir(config)
+        if templates is not None:
             reader = SymbolReader.from_folder(
-                perception.symbol_templates,
-                perception.symbol_min_confidence,
-                perception.symbol_upright_bonus,
+                templates, perception.symbol_min_confidence, perception.symbol_prefer_upright
             )
         else:
-            reader = SymbolReader.default(
-                perception.symbol_min_confidence, perception.symbol_upright_bonus
+            reader = SymbolReader(
+                None, None, perception.symbol_min_confidence, perception.symbol_prefer_upright
             )
         segmenter = make_segmenter(perception, prior)
         _log.info(
             "parser ready",
             backend=segmenter.name,
-            templates=str(perception.symbol_templates or "font"),
+            taught=str(templates) if templates else "none",
         )
         workspace = calibration if perception.workspace_only else None
         return cls(perception, segmenter, prior, reader, workspace)
@@ -168,6 +168,15 @@ class Parser:
     def read_symbol(self, frame: Frame, obj: MeasuredObject) -> Reading:
         crop = rectify_top(frame.color, obj.top_corners_px)
         return self.reader.read(crop, visible=obj.top_fill)
+
+
+def symbol_templates_dir(config: Config) -> Path | None:
+    """Where the user's taught block faces are: ``perception.symbol_templates``, else
+    ``symbols/`` in the calibration folder if ``assistd calibrate symbols`` wrote it."""
+    if config.perception.symbol_templates is not None:
+        return config.perception.symbol_templates
+    taught = config.calibration.dir / TAUGHT_DIR
+    return taught if taught.is_dir() else None
 
 
 def _ms(since: float) -> float:

@@ -2,18 +2,21 @@
 
 The top face is rectified (its footprint rectangle, projected, warped to a square), so the
 glyph appears at one scale and at a multiple of 90° whatever the block's yaw and distance.
-It is compared by normalised cross-correlation with a template of every symbol in all four
-quarter turns, over a few pixels of shift. Templates come from glyph images (one file per
-symbol in ``perception.symbol_templates``: a photograph or scan of each block's top) or,
-by default, are drawn with the font the blocks are printed in (OpenCV's Hershey simplex
-digits, 6 and 9 underlined; operators as strokes).
+The ink is separated from the face, cropped to its bounding box and scaled into a fixed box
+(:func:`glyph_image`); each of its four quarter turns is described by HOG and coarse pixels
+(:func:`turn_features`) and classified by a small network (:class:`SymbolModel`, weights in
+``assistd/data/symbols/reader.npz``) into the fifteen symbols or *reject*. The network was
+trained by ``tools/train_symbol_reader.py`` on glyphs printed from font families the
+simulator never prints with; a turned glyph that is not a symbol upright (a 7 on its side, an
+underlined 6 upside down) is a *reject* in training, so the turn that reads is the upright one.
 
-The answer is a symbol and a confidence in [0, 1] built from the best correlation and its
-margin over the best *other* symbol; below ``symbol_min_confidence`` the reader abstains
-(``None``): a hidden or smudged glyph must not become a guess the planner acts on.
+It abstains rather than guesses (``symbol = None``): below ``symbol_min_confidence``, when two
+turns read as different symbols (an un-underlined 6 is a 9 upside down) and the upright one is
+not preferred, or when part of the face is hidden. Blocks a user taught with
+``assistd calibrate symbols`` (``perception.symbol_templates``) are matched first by
+normalised cross-correlation with their own photographed faces (:class:`TemplateMatcher`).
 
-Symbols are the simulator's and the planner's internal ASCII: ``0``–``9``, ``+``, ``-``,
-``*`` (×), ``/`` (÷) and ``=``.
+Symbols are the planner's internal ASCII: ``0``–``9``, ``+``, ``-``, ``*`` (×), ``/`` (÷), ``=``.
 """
 
 from __future__ import annotations
@@ -28,12 +31,15 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.errors import ConfigError
+from assistd.package_data import data_dir
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 
 SYMBOLS: tuple[str, ...] = (*"0123456789", "+", "-", "*", "/", "=")
+REJECT = "reject"
+"""The network's sixteenth class: not a symbol as it lies (blank, a letter, a turned digit)."""
 FILE_NAMES: dict[str, str] = {s: s for s in "0123456789"} | {
     "+": "plus",
     "-": "minus",
@@ -42,22 +48,37 @@ FILE_NAMES: dict[str, str] = {s: s for s in "0123456789"} | {
     "=": "equals",
 }
 """Template file stems (``plus.png``…): symbol characters make poor file names."""
+TAUGHT_DIR = "symbols"
+"""The folder in the calibration where ``assistd calibrate symbols`` stores taught faces."""
 
 CROP_PX = 40
-"""Rectified top face size; the glyph is ~24 px tall in it."""
+"""Rectified top face size; the glyph is 16–28 px tall in it."""
 _MARGIN_PX = 4
-"""The outer band of the crop (rims, a sliver of the side) is not compared."""
-_SHIFT_PX = 3
-"""The template slides ±3 px: the footprint rectangle is good to a millimetre or two."""
-_SCORE_FLOOR, _SCORE_FULL = 0.6, 0.85
-"""Correlation of the best match that gives no / full confidence: legible glyphs in the
-simulator score 0.90–0.97, half-hidden ones under 0.6."""
-_MARGIN_FULL = 0.025
-"""A best score this far above the best *other* symbol gives full confidence (a legible 6
-beats its turned 9 by 0.03–0.1)."""
+"""The outer band of the crop (rims, a sliver of the side) is not read."""
+_BORDER_PX = 2
+_BAR_MARGIN_PX = 2
+"""Ink mostly within this band of the read region is a rim or a side, not the glyph."""
+GLYPH_PX = 24
+"""The glyph's normalised box; its longer side is scaled to :data:`_FIT_PX`."""
+_FIT_PX = 20
+_MIN_CONTRAST = 24.0
+"""Grey levels between the face and its darkest ink below which the face is blank."""
+_CELL_PX, _BINS = 6, 8
+"""HOG: 6 px cells (4 × 4 over the glyph box), 8 unsigned orientation bins (so that 90° is a
+whole number of bins), 2 × 2-cell blocks."""
+_CELLS = GLYPH_PX // _CELL_PX
+_CELL_OF = (
+    np.arange(GLYPH_PX)[:, None] // _CELL_PX * _CELLS + np.arange(GLYPH_PX)[None, :] // _CELL_PX
+).ravel()
+FEATURE_VERSION = 2
+"""Bumped whenever :func:`turn_features` changes; the weights file records the version it was
+trained with, and the reader refuses a mismatch."""
+
 _VISIBLE_FLOOR, _VISIBLE_FULL = 0.75, 0.85
 """Share of its footprint the visible top covers: whole tops cover 0.84–1.0; under 0.75
 something hides part of the face, and a glyph read from part of itself is a guess."""
+_AMBIGUOUS_P = 0.3
+"""A second turn reading another symbol at this probability makes the block ambiguous."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,31 +87,237 @@ class Reading:
     """None: abstained."""
     confidence: float
     best: str
-    """The best-matching symbol, even when abstaining (for logs)."""
+    """The best-read symbol, even when abstaining (for logs); empty for a blank face."""
     score: float
+    """The best symbol's probability (network) or correlation (taught templates)."""
     runner_up: str
     runner_up_score: float
     quarter_turns: int
-    """How far the glyph is turned from upright in the rectified crop, in 90° steps."""
+    """How far the glyph is turned clockwise from upright in the rectified crop, in 90° steps."""
+    source: str = "model"
+    """What read it: ``model`` (the default network) or ``taught`` (the user's templates)."""
 
 
-class SymbolReader:
-    """Template matcher over the rectified top face of a block."""
+_BLANK = Reading(None, 0.0, "", 0.0, "", 0.0, 0)
 
-    def __init__(
-        self, templates: Mapping[str, U8], min_confidence: float = 0.5, upright_bonus: float = 0.0
-    ) -> None:
-        """``upright_bonus`` is added to the scores of unturned templates: where blocks are put
-        down to read upright in the image (the simulator; a camera facing the person), it
-        settles a 6 against its turned 9 when the underline alone leaves them close. It must
-        stay below the margin a legible turned glyph wins by (0.03), so a block that really
-        lies turned is still read as what it is."""
+
+# --- the glyph and its features -------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Glyph:
+    """The ink of one face, cropped and scaled into a ``GLYPH_PX`` box (1 = ink)."""
+
+    image: F32
+    height: float
+    """The ink's bounding box, as a share of the read region."""
+    width: float
+    parts: int
+    """Connected pieces of ink (``=`` has two, ``÷`` three)."""
+
+
+def glyph_image(crop: U8) -> Glyph | None:
+    """The glyph on a rectified top, or None when the face is blank (nothing to read).
+
+    Ink is whatever differs from the face's median grey, on the side (darker or lighter) with
+    the stronger tail; pieces lying along the border (a rim, a sliver of a side) are dropped.
+    """
+    found = _ink_pieces(crop, _MARGIN_PX)
+    if found is None:
+        return None
+    ink, keep, parts = found
+    side = ink.shape[0]
+    ys, xs = np.nonzero(keep)
+    y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+    # Ink of the kept pieces only (with its anti-aliased edge), not of dropped ones.
+    grown = cv2.dilate(keep.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    box = np.where(grown, ink, 0.0)[y0:y1, x0:x1]
+    h, w = box.shape
+    scale = _FIT_PX / max(h, w)
+    nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
+    resized = cv2.resize(
+        box, (nw, nh), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    )
+    image = np.zeros((GLYPH_PX, GLYPH_PX), np.float32)
+    oy, ox = (GLYPH_PX - nh) // 2, (GLYPH_PX - nw) // 2
+    image[oy : oy + nh, ox : ox + nw] = resized
+    return Glyph(image, h / side, w / side, parts)
+
+
+def _ink_pieces(crop: U8, margin: int) -> tuple[F32, npt.NDArray[np.bool_], int] | None:
+    """Ink strength (0–1) inside ``margin``, the pieces kept as glyph, and their count."""
+    gray = _gray(crop)
+    if gray.shape != (CROP_PX, CROP_PX):
+        gray = cast(U8, cv2.resize(gray, (CROP_PX, CROP_PX), interpolation=cv2.INTER_AREA))
+    region = gray[margin : CROP_PX - margin, margin : CROP_PX - margin].astype(np.float32)
+    background = float(np.median(region))
+    dark = background - region
+    light = region - background
+    d99, l99 = float(np.percentile(dark, 99)), float(np.percentile(light, 99))
+    ink, contrast = (light, l99) if l99 > 1.25 * d99 else (dark, d99)
+    if contrast < _MIN_CONTRAST:
+        return None
+    ink = np.clip(ink / contrast, 0.0, 1.0)
+    mask = (ink > 0.45).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    band = np.zeros_like(mask, dtype=bool)
+    b = _BORDER_PX
+    band[:b, :], band[-b:, :], band[:, :b], band[:, -b:] = True, True, True, True
+    keep = np.zeros_like(mask, dtype=bool)
+    parts = 0
+    for label in range(1, count):
+        if int(stats[label, cv2.CC_STAT_AREA]) < 3:
+            continue
+        piece = labels == label
+        if float(band[piece].mean()) > 0.5:
+            continue
+        keep |= piece
+        parts += 1
+    return (ink, keep, parts) if parts else None
+
+
+def underline_offset(crop: U8) -> tuple[float, float] | None:
+    """Where a thin bar apart from the rest of the ink lies (the underline number blocks
+    print under 6 and 9): its offset (rows, columns) from the rest's centre, or None.
+
+    Looked for closer to the edge than the glyph is read (an underline can sit low)."""
+    found = _ink_pieces(crop, _BAR_MARGIN_PX)
+    if found is None or found[2] < 2:
+        return None
+    _, keep, _ = found
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(keep.astype(np.uint8))
+    ys, xs = np.nonzero(keep)
+    extent = max(int(ys.max() - ys.min()), int(xs.max() - xs.min())) + 1
+    for label in range(1, count):
+        x, y, w, h, _ = (int(v) for v in stats[label])
+        long, short = max(w, h), min(w, h)
+        if long < 0.25 * extent or long < 2.5 * short:
+            continue
+        rest = keep & (labels != label)
+        if not rest.any():
+            continue
+        ry, rx = np.nonzero(rest)
+        below, above = y >= ry.max(), y + h <= ry.min()
+        right, left = x >= rx.max(), x + w <= rx.min()
+        if (w >= h and (below or above)) or (h > w and (left or right)):
+            return (y + h / 2 - float(ry.mean()), x + w / 2 - float(rx.mean()))
+    return None
+
+
+def turn_features(glyph: Glyph) -> F32:
+    """One feature row per quarter turn (0–3, counter-clockwise): HOG of the glyph box,
+    its coarse pixels and its proportions (which a normalised box loses).
+
+    The gradients are histogrammed once; a quarter turn of the image is a quarter turn of
+    the cell grid and a shift of the orientation bins by 90°, so the turns cost no more
+    gradients (equal to computing each turn's own, which a test checks)."""
+    cells = _cell_histograms(glyph.image)
+    coarse = cv2.resize(glyph.image, (12, 12), interpolation=cv2.INTER_AREA)
+    rows = []
+    for turn in range(4):
+        turned = np.roll(np.rot90(cells, turn, axes=(0, 1)), turn * _BINS // 2, axis=2)
+        h, w = (glyph.height, glyph.width) if turn % 2 == 0 else (glyph.width, glyph.height)
+        shape = np.array(
+            [np.log(max(h, 1e-3) / max(w, 1e-3)), max(h, w), glyph.parts / 3.0], np.float32
+        )
+        rows.append(np.concatenate([_blocks(turned), np.rot90(coarse, turn).ravel(), shape]))
+    return np.stack(rows)
+
+
+def _cell_histograms(image: F32) -> npt.NDArray[np.float64]:
+    """Histograms of oriented gradients (Dalal and Triggs) per cell, unsigned orientation,
+    votes split linearly between the two nearest bins.
+
+    Written here because OpenCV 5 dropped ``cv2.HOGDescriptor`` from its main modules."""
+    gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=1)
+    gy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=1)
+    magnitude, angle = cv2.cartToPolar(gx, gy, angleInDegrees=True)
+    position = (angle.ravel() % 180.0) / (180.0 / _BINS)
+    low = np.floor(position).astype(np.int64)
+    upper = position - low
+    mag = magnitude.ravel()
+    n = _CELLS * _CELLS * _BINS
+    hist = np.bincount(_CELL_OF * _BINS + low % _BINS, mag * (1 - upper), n)
+    hist += np.bincount(_CELL_OF * _BINS + (low + 1) % _BINS, mag * upper, n)
+    cells: npt.NDArray[np.float64] = hist.astype(np.float64).reshape(_CELLS, _CELLS, _BINS)
+    return cells
+
+
+def _blocks(cells: npt.NDArray[np.float64]) -> F32:
+    """2 × 2-cell blocks, L2-Hys normalised, flattened."""
+    blocks = np.concatenate(
+        [cells[:-1, :-1], cells[:-1, 1:], cells[1:, :-1], cells[1:, 1:]], axis=2
+    ).reshape(-1, 4 * _BINS)
+    blocks = blocks / np.sqrt((blocks**2).sum(axis=1, keepdims=True) + 1e-6)
+    blocks = np.minimum(blocks, 0.2)
+    blocks = blocks / np.sqrt((blocks**2).sum(axis=1, keepdims=True) + 1e-6)
+    features: F32 = blocks.ravel().astype(np.float32)
+    return features
+
+
+# --- the network ----------------------------------------------------------------------------
+
+
+class SymbolModel:
+    """A one-hidden-layer network over :func:`turn_features`, from a weights file."""
+
+    def __init__(self, path: Path) -> None:
+        try:
+            with np.load(path) as data:
+                version = int(data["feature_version"])
+                self.classes: tuple[str, ...] = tuple(str(c) for c in data["classes"])
+                self._mean = data["mean"].astype(np.float32)
+                self._scale = data["scale"].astype(np.float32)
+                self._w1 = data["w1"].astype(np.float32)
+                self._b1 = data["b1"].astype(np.float32)
+                self._w2 = data["w2"].astype(np.float32)
+                self._b2 = data["b2"].astype(np.float32)
+        except (OSError, KeyError, ValueError) as exc:
+            raise ConfigError(f"symbol reader weights {path}: cannot load ({exc})") from exc
+        if version != FEATURE_VERSION:
+            raise ConfigError(
+                f"symbol reader weights {path}: trained on features v{version}, "
+                f"this reader computes v{FEATURE_VERSION}; "
+                "retrain with tools/train_symbol_reader.py"
+            )
+
+    def probabilities(self, features: F32) -> F32:
+        """Class probabilities, one row per feature row."""
+        x = (features - self._mean) * self._scale
+        # cv2.gemm, not numpy: BLAS worker threads woken for a 4-row product cost more than
+        # the product itself.
+        hidden = cv2.gemm(x, self._w1, 1.0, None, 0.0) + self._b1  # type: ignore[call-overload]
+        np.maximum(hidden, 0.0, out=hidden)
+        logits = cv2.gemm(hidden, self._w2, 1.0, None, 0.0) + self._b2  # type: ignore[call-overload]
+        logits -= logits.max(axis=1, keepdims=True)
+        e = np.exp(logits)
+        return cast(F32, e / e.sum(axis=1, keepdims=True))
+
+
+def default_model() -> SymbolModel:
+    """The shipped network (trained on font families the simulator does not print with)."""
+    return SymbolModel(data_dir("symbols") / "reader.npz")
+
+
+# --- taught faces ---------------------------------------------------------------------------
+
+
+class TemplateMatcher:
+    """Normalised cross-correlation with photographed faces of a user's own blocks, in all
+    four quarter turns, over a few pixels of shift."""
+
+    _SHIFT_PX = 3
+    SCORE_FLOOR, SCORE_FULL = 0.6, 0.85
+    """Correlation that gives no / full confidence."""
+    _MARGIN_FULL = 0.025
+    """A best score this far above the best *other* symbol gives full confidence."""
+
+    def __init__(self, templates: Mapping[str, U8]) -> None:
         if not templates:
             raise ValueError("no symbol templates")
-        self.min_confidence = min_confidence
-        self.upright_bonus = upright_bonus
-        size = CROP_PX - 2 * (_MARGIN_PX + _SHIFT_PX)
-        m = _MARGIN_PX + _SHIFT_PX
+        self.symbols = frozenset(templates)
+        size = CROP_PX - 2 * (_MARGIN_PX + self._SHIFT_PX)
+        m = _MARGIN_PX + self._SHIFT_PX
         names: list[str] = []
         turns: list[int] = []
         rows: list[F32] = []
@@ -101,68 +328,151 @@ class SymbolReader:
                 names.append(symbol)
                 turns.append(quarter)
                 rows.append(_normalised(np.rot90(patch, -quarter).ravel()))
-        self._names = names
-        self._turns = turns
+        self._names, self._turns = names, turns
         self._bank = np.stack(rows)  # templates × pixels, zero mean, unit norm
-        self._bonus = np.array([upright_bonus if q == 0 else 0.0 for q in turns], np.float64)
         self._size = size
 
-    @classmethod
-    def from_folder(
-        cls, folder: Path, min_confidence: float = 0.5, upright_bonus: float = 0.0
-    ) -> SymbolReader:
-        return cls(load_glyph_images(folder), min_confidence, upright_bonus)
-
-    @classmethod
-    def default(cls, min_confidence: float = 0.5, upright_bonus: float = 0.0) -> SymbolReader:
-        return cls(font_templates(), min_confidence, upright_bonus)
-
-    def read(self, crop: U8, visible: float = 1.0) -> Reading:
-        """Read a rectified top face (``CROP_PX`` square, BGR or grey); ``visible`` is the
-        share of the face that is in view (see :attr:`MeasuredObject.top_fill`)."""
+    def match(self, crop: U8, visible: float, prefer_upright: bool) -> Reading:
         gray = _gray(crop)
         if gray.shape != (CROP_PX, CROP_PX):
             gray = cast(U8, cv2.resize(gray, (CROP_PX, CROP_PX), interpolation=cv2.INTER_AREA))
         m = _MARGIN_PX
         search = gray[m : CROP_PX - m, m : CROP_PX - m].astype(np.float32)
-        if float(search.std()) < 4.0:  # a blank face (or none): nothing to read
-            return Reading(None, 0.0, "", 0.0, "", 0.0, 0)
-        # Normalised cross-correlation of every template at every shift, as one product:
-        # the shifted windows (zero mean, unit norm) times the template bank.
         windows = np.lib.stride_tricks.sliding_window_view(search, (self._size, self._size))
         flat = windows.reshape(-1, self._size * self._size)
         flat = flat - flat.mean(axis=1, keepdims=True)
         flat /= np.maximum(np.linalg.norm(flat, axis=1, keepdims=True), 1e-6)
-        # cv2.gemm, not numpy: BLAS worker threads that wake for every small product cost
-        # more than the product (~3 ms against 0.1 ms when parsing a frame).
         product = cv2.gemm(flat, self._bank, 1.0, None, 0.0, flags=cv2.GEMM_2_T)  # type: ignore[call-overload]
-        scores = np.asarray(product).max(axis=0) + self._bonus
+        scores = np.asarray(product).max(axis=0)
+        if prefer_upright:  # settles a 6 against its turned 9 when they are close
+            scores = scores + np.where(np.array(self._turns) == 0, 0.015, 0.0)
         best: dict[str, tuple[float, int]] = {}
         for name, quarter, score in zip(self._names, self._turns, scores.tolist(), strict=True):
             if name not in best or score > best[name][0]:
                 best[name] = (score, quarter)
         ranked = sorted(best.items(), key=lambda item: -item[1][0])
-        (top, (s1, quarter)), (second, (s2, _)) = ranked[0], ranked[1]
-        confidence = _confidence(s1, s2, visible)
-        symbol = top if confidence >= self.min_confidence else None
+        top, (s1, quarter) = ranked[0]
+        second, (s2, _) = ranked[1] if len(ranked) > 1 else ("", (-1.0, 0))
+        quality = np.clip((s1 - self.SCORE_FLOOR) / (self.SCORE_FULL - self.SCORE_FLOOR), 0, 1)
+        margin = np.clip((s1 - s2) / self._MARGIN_FULL, 0.0, 1.0)
+        confidence = float(quality * margin * _seen(visible))
         return Reading(
-            symbol, round(confidence, 3), top, round(s1, 3), second, round(s2, 3), quarter
+            top, round(confidence, 3), top, round(s1, 3), second, round(s2, 3), quarter, "taught"
         )
+
+
+# --- the reader -----------------------------------------------------------------------------
+
+
+class SymbolReader:
+    """The default network, with a user's taught faces (if any) consulted first."""
+
+    def __init__(
+        self,
+        model: SymbolModel | None = None,
+        templates: Mapping[str, U8] | None = None,
+        min_confidence: float = 0.8,
+        prefer_upright: bool = True,
+    ) -> None:
+        """``prefer_upright``: where blocks are put down to read upright in the image (the
+        simulator; a camera facing the person), a face whose turns read as two symbols (an
+        un-underlined 6 is a 9 upside down) is read as it lies rather than abstained on."""
+        self.model = model or default_model()
+        self.taught = TemplateMatcher(templates) if templates else None
+        self.min_confidence = min_confidence
+        self.prefer_upright = prefer_upright
+
+    @classmethod
+    def from_folder(
+        cls, folder: Path, min_confidence: float = 0.8, prefer_upright: bool = True
+    ) -> SymbolReader:
+        return cls(None, load_glyph_images(folder), min_confidence, prefer_upright)
+
+    def read(self, crop: U8, visible: float = 1.0) -> Reading:
+        """Read a rectified top face (``CROP_PX`` square, BGR or grey); ``visible`` is the
+        share of the face that is in view (see :attr:`MeasuredObject.top_fill`)."""
+        glyph = glyph_image(crop)
+        if glyph is None:
+            return _BLANK
+        reading = self._read_model(glyph, crop, visible)
+        if self.taught is None:
+            return reading
+        # The user's faces know their print; the network knows symbols the user did not
+        # teach. Where they disagree (the network reads an untaught symbol, a taught face
+        # matches too), only a close match to the user's own face (correlation at the full
+        # mark) wins; otherwise the block is abstained on.
+        taught = self.taught.match(crop, visible, self.prefer_upright)
+        untaught = reading.symbol is not None and reading.symbol not in self.taught.symbols
+        if taught.confidence >= self.min_confidence:
+            close = taught.score >= TemplateMatcher.SCORE_FULL
+            return taught if not untaught or close else _accepted(taught, 1.1)
+        if untaught:
+            return reading
+        return _accepted(taught, 1.1)  # abstain, with the best taught match for the logs
+
+    def _read_model(self, glyph: Glyph, crop: U8, visible: float) -> Reading:
+        probs = self.model.probabilities(turn_features(glyph))
+        classes = self.model.classes
+        symbol_cols = [i for i, c in enumerate(classes) if c != REJECT]
+        sub = probs[:, symbol_cols]
+        turn_best = sub.argmax(axis=1)
+        turn_p = sub.max(axis=1)
+        order = np.argsort(-turn_p)
+        t1 = int(order[0])
+        best, p1 = classes[symbol_cols[turn_best[t1]]], float(turn_p[t1])
+        # The strongest reading of a *different* symbol, at any turn.
+        others = sub.copy()
+        others[:, turn_best[t1]] = 0.0
+        t2, j2 = (int(i) for i in np.unravel_index(int(others.argmax()), others.shape))
+        runner, p2 = classes[symbol_cols[j2]], float(others[t2, j2])
+        confidence = p1 * _seen(visible)
+        bar = underline_offset(crop) if {best, runner} == {"6", "9"} and t2 != t1 else None
+        if bar is not None:
+            # An underlined 6 or 9: the network is sure it is one of the two (as strongly as
+            # its better turn says); the turn that puts the bar underneath tells which.
+            sure = max(p1, p2)
+            t1 = _turn_putting_below(bar)
+            six, nine = probs[t1, classes.index("6")], probs[t1, classes.index("9")]
+            best, p1 = ("6", sure) if six >= nine else ("9", sure)
+            confidence = sure * _seen(visible)
+        elif p2 >= _AMBIGUOUS_P and t2 != t1:
+            # Two turns read as two symbols. Upright in the image wins where that is the rule.
+            upright = classes[symbol_cols[turn_best[0]]]
+            if self.prefer_upright and float(turn_p[0]) >= _AMBIGUOUS_P:
+                best, p1, t1 = upright, float(turn_p[0]), 0
+                confidence = p1 * _seen(visible)
+            else:
+                confidence = 0.0
+        reading = Reading(best, round(confidence, 3), best, round(p1, 3), runner, round(p2, 3), t1)
+        return _accepted(reading, self.min_confidence)
+
+
+def _turn_putting_below(offset: tuple[float, float]) -> int:
+    """The quarter turn (as :func:`turn_features` numbers them) after which ``offset`` points
+    down the image: ``np.rot90`` once maps an offset (rows, columns) to (−columns, rows)."""
+    dr, dc = offset
+    for turn in range(4):
+        if dr > 0 and abs(dr) >= abs(dc):
+            return turn
+        dr, dc = -dc, dr
+    return 0
+
+
+def _accepted(reading: Reading, floor: float) -> Reading:
+    if reading.confidence >= floor:
+        return reading
+    return Reading(None, reading.confidence, reading.best, reading.score, reading.runner_up,
+                   reading.runner_up_score, reading.quarter_turns, reading.source)  # fmt: skip
+
+
+def _seen(visible: float) -> float:
+    return float(np.clip((visible - _VISIBLE_FLOOR) / (_VISIBLE_FULL - _VISIBLE_FLOOR), 0.0, 1.0))
 
 
 def _normalised(values: F32) -> F32:
     centred = values - values.mean()
     result: F32 = centred / max(float(np.linalg.norm(centred)), 1e-6)
     return result
-
-
-def _confidence(best: float, other: float, visible: float) -> float:
-    """High when the best match is good, clearly better than every other symbol, and the
-    whole face is in view."""
-    quality = np.clip((best - _SCORE_FLOOR) / (_SCORE_FULL - _SCORE_FLOOR), 0.0, 1.0)
-    margin = np.clip((best - other) / _MARGIN_FULL, 0.0, 1.0)
-    seen = np.clip((visible - _VISIBLE_FLOOR) / (_VISIBLE_FULL - _VISIBLE_FLOOR), 0.0, 1.0)
-    return float(quality * margin * seen)
 
 
 def rectify_top(color: U8, corners_px: F64, size: int = CROP_PX) -> U8:
@@ -195,55 +505,9 @@ def load_glyph_images(folder: Path) -> dict[str, U8]:
         if image is None:
             raise ConfigError(f"perception.symbol_templates: cannot read {path}")
         templates[symbol] = cast(U8, image)
-    if len(templates) < 2:
+    if not templates:
         raise ConfigError(
-            f"perception.symbol_templates: {folder} holds {len(templates)} of the glyph "
-            f"images ({', '.join(f'{n}.png' for n in FILE_NAMES.values())}); need at least 2"
+            f"perception.symbol_templates: {folder} holds none of the glyph images "
+            f"({', '.join(f'{n}.png' for n in FILE_NAMES.values())})"
         )
     return templates
-
-
-def font_templates(size: int = 64) -> dict[str, U8]:
-    """Every symbol drawn dark on light, upright, as the blocks are printed."""
-    return {symbol: draw_glyph(symbol, size) for symbol in SYMBOLS}
-
-
-def draw_glyph(symbol: str, size: int = 64) -> U8:
-    """One symbol on a ``size`` square face, drawn at 4× and area-averaged down."""
-    big = size * 4
-    img = np.full((big, big), 230, np.uint8)
-    ink = 40
-    stroke = big // 11
-    c = big // 2
-    arm = int(big * 0.26)
-    aa = cv2.LINE_AA
-    if symbol.isdigit():
-        font = cv2.FONT_HERSHEY_SIMPLEX
-        thickness = big // 13
-        scale = cv2.getFontScaleFromHeight(font, int(big * 0.6), thickness)
-        (w, h), _ = cv2.getTextSize(symbol, font, scale, thickness)
-        lift = big // 24 if symbol in "69" else 0  # room for the underline
-        org = ((big - w) // 2, (big + h) // 2 - lift)
-        cv2.putText(img, symbol, org, font, scale, ink, thickness, aa)
-        if symbol in "69":  # underlined, so that a turned 6 is not a 9
-            y = org[1] + big // 11
-            cv2.line(img, (c - arm // 2, y), (c + arm // 2, y), ink, big // 22, aa)
-    elif symbol in "+-":
-        cv2.line(img, (c - arm, c), (c + arm, c), ink, stroke, aa)
-        if symbol == "+":
-            cv2.line(img, (c, c - arm), (c, c + arm), ink, stroke, aa)
-    elif symbol == "=":
-        gap = big // 9
-        for dy in (-gap, gap):
-            cv2.line(img, (c - arm, c + dy), (c + arm, c + dy), ink, stroke, aa)
-    elif symbol == "*":
-        d = int(arm * 0.78)
-        cv2.line(img, (c - d, c - d), (c + d, c + d), ink, stroke, aa)
-        cv2.line(img, (c - d, c + d), (c + d, c - d), ink, stroke, aa)
-    elif symbol == "/":
-        cv2.line(img, (c - arm, c), (c + arm, c), ink, int(stroke * 0.85), aa)
-        for dy in (-int(arm * 0.72), int(arm * 0.72)):
-            cv2.circle(img, (c, c + dy), int(stroke * 0.75), ink, -1, aa)
-    else:
-        raise ValueError(f"no glyph for symbol {symbol!r}")
-    return cast(U8, cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA))
