@@ -44,13 +44,24 @@ def write_json(path: Path, data: Any, *, fsync: bool = False, **dumps: Any) -> N
     """Replace ``path`` atomically with ``data`` as indented JSON, scrubbed of secrets (records
     hold model and remote text; the scrub of the text also covers what ``default=`` renders).
     ``fsync`` for a file a reader must find whole after a crash; ``dumps``: ``json.dumps``'s."""
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", encoding="utf-8") as fh:
-        fh.write(scrub(json.dumps(data, indent=2, **dumps)) + "\n")
-        if fsync:
-            fh.flush()
-            os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    text = scrub(json.dumps(data, indent=2, **dumps)) + "\n"
+    replace_atomically(path, text.encode("utf-8"), fsync=fsync)
+
+
+def replace_atomically(path: Path, data: bytes, *, fsync: bool = False) -> None:
+    """Write ``data`` beside ``path`` and rename it over ``path``: readers see the old file or
+    the new one, never part of it. ``OSError`` propagates (see :func:`recording`)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with tmp.open("wb") as fh:
+            fh.write(data)
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_image(path: Path, image: npt.NDArray[Any], params: Sequence[int] = ()) -> None:
