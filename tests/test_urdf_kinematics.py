@@ -32,12 +32,19 @@ right as it is; the URDF (made for display in ROS) is off by a constant 2.233 mm
 just those two offsets set to the firmware's values (within 1 mm and 0.5°, the target). The
 second is the model the firmware emulator places its arm with (``urdf_flange`` in
 :mod:`assistd.sim.firmware`); this file loads the URDF on its own so that it checks that too.
+
+The emulator also solves its IK on that model (``urdf_inverse_kinematics``, numerical, not the
+controller's closed form): it must reach what the controller's IK reaches over the work area
+and tray, measured with this file's URDF FK, and the two solutions must put the flange in the
+same place (they may be different branches: poses are compared, not angles).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 import sys
+import time
 import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -45,6 +52,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import serial
 from ikpy.chain import Chain
 from numpy.typing import NDArray
 
@@ -81,6 +89,9 @@ N_TARGETS = 1200
 GRASP_MM, APPROACH_MM = MotionConfig().grasp_height_mm, MotionConfig().approach_height_mm
 """The TCP heights above the table between which a pick and a place move."""
 TARGET_MM, TARGET_DEG = 1.0, 0.5
+N_EMULATOR_TARGETS = 400
+EMULATOR_IK_MM, EMULATOR_IK_DEG = 0.5, 0.1
+"""What the emulator's IK promises: its solution's URDF flange this close to the target."""
 
 
 def _chain(urdf: Path) -> Any:
@@ -242,3 +253,129 @@ def test_without_ikpy_the_emulator_is_one_line_naming_the_extra(
             firmware.MyCobot280Emulator()
     finally:
         firmware._urdf_chain.cache_clear()
+
+
+def test_emulator_ik_reaches_what_the_controller_reaches(corrected: Any) -> None:
+    """The emulator's own IK over the work area and tray: from the observation pose, and from
+    the previous target's solution (the arm going from one target to the next)."""
+    targets = _targets(np.random.default_rng(15))[:N_EMULATOR_TARGETS]
+    firmware._ik_table()  # built once, when the emulator starts: not part of a solve's time
+    reached = missed = 0
+    worst_target = [0.0, 0.0]
+    worst_agreement = [0.0, 0.0]
+    other_branch = 0
+    times: list[float] = []
+    seed = np.array(OBSERVATION_ANGLES)
+    for i, target in enumerate(targets):
+        if i % 2 == 0:
+            seed = np.array(OBSERVATION_ANGLES)
+        controller = inverse_kinematics(target, seed)
+        start = time.perf_counter()
+        emulator = firmware.urdf_inverse_kinematics(target, seed)
+        times.append(time.perf_counter() - start)
+        if controller is None:
+            continue
+        if emulator is None:
+            missed += 1
+            continue
+        reached += 1
+        assert np.all(emulator >= np.array(JOINT_MIN_DEG))
+        assert np.all(emulator <= np.array(JOINT_MAX_DEG))
+        placed = urdf_flange(corrected, emulator)
+        mm, deg = _errors(target, placed)
+        worst_target = [max(worst_target[0], mm), max(worst_target[1], deg)]
+        mm, deg = _errors(urdf_flange(corrected, controller), placed)
+        worst_agreement = [max(worst_agreement[0], mm), max(worst_agreement[1], deg)]
+        other_branch += bool(np.max(np.abs(emulator - controller)) > 1.0)
+        seed = controller
+    ms = np.array(times) * 1000.0
+    print(
+        f"emulator IK over {len(targets)} targets: reached {reached} of the "
+        f"{reached + missed} the controller reaches; worst {worst_target[0]:.4f} mm "
+        f"{worst_target[1]:.5f} deg from the target, {worst_agreement[0]:.4f} mm "
+        f"{worst_agreement[1]:.5f} deg from the controller's solution ({other_branch} in "
+        f"another branch); {np.median(ms):.1f} ms median, {ms.max():.1f} ms max per solve"
+    )
+    assert reached + missed >= 300
+    assert reached >= 0.99 * (reached + missed), (reached, missed)
+    assert worst_target[0] <= EMULATOR_IK_MM and worst_target[1] <= EMULATOR_IK_DEG
+    assert worst_agreement[0] <= TARGET_MM and worst_agreement[1] <= TARGET_DEG
+
+
+def test_emulator_ik_follows_the_seed_and_refuses_the_unreachable(corrected: Any) -> None:
+    rng = np.random.default_rng(11)
+    farther = 0
+    for angles in _random_angles(rng, 200):
+        target = urdf_flange(corrected, angles)
+        seed = angles + rng.normal(0.0, 3.0, 6)
+        solution = firmware.urdf_inverse_kinematics(target, seed)
+        assert solution is not None
+        mm, deg = _errors(target, urdf_flange(corrected, solution))
+        assert mm <= EMULATOR_IK_MM and deg <= EMULATOR_IK_DEG
+        # A seed a few degrees off: the solution nearest it, no farther than angles (one).
+        # Near a singularity (elbow straight, joints 4 and 6 aligned, …) solutions lie close
+        # together and the solver may settle on a neighbour instead: a few percent.
+        farther += bool(np.sum((solution - seed) ** 2) > np.sum((angles - seed) ** 2) + 1.0)
+    print(f"emulator IK from seeds 3 deg off: {farther} of 200 not the nearest solution")
+    assert farther <= 6, farther
+    seed = np.zeros(6)
+    # Out of reach, and inside the reach sphere but outside joint 2's and 3's limits.
+    assert firmware.urdf_inverse_kinematics(pose_to_matrix([281, 281, 400, 0, 0, 0]), seed) is None
+    assert firmware.urdf_inverse_kinematics(pose_to_matrix([0, 0, -60, 0, 0, 0]), seed) is None
+    # Reachable, but not within joint 1's limits once they are narrowed to exclude it.
+    target = urdf_flange(corrected, (90.0, -30.0, -60.0, 0.0, 0.0, 0.0))
+    narrow = np.array(JOINT_MAX_DEG)
+    narrow[0] = 30.0
+    assert firmware.urdf_inverse_kinematics(target, seed, JOINT_MIN_DEG, narrow) is None
+    assert firmware.urdf_inverse_kinematics(target, seed) is not None
+
+
+def _ask(port: serial.Serial, cmd: firmware.Cmd, payload: bytes = b"") -> bytes:
+    """Send one frame and return the reply's payload."""
+    port.write(firmware.encode_frame(cmd, payload))
+    parser = firmware.FrameParser()
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        for got, data in parser.feed(port.read(port.in_waiting or 1)):
+            if got == cmd:
+                return data
+    raise AssertionError(f"no reply to {cmd!r}")
+
+
+def _i16s(values: list[float], scales: list[float]) -> bytes:
+    return b"".join(struct.pack(">h", round(v * k)) for v, k in zip(values, scales, strict=True))
+
+
+def test_emulator_ignores_an_unreachable_target_with_error_32() -> None:
+    """The firmware's behaviour for a target its IK cannot reach, on the wire: send_coords is
+    acknowledged and ignored, solve_inv_kinematics answers the seed; both set error 32."""
+    coords_scale = [10.0] * 3 + [100.0] * 3
+    unreachable = [281.0, 281.0, 400.0, 0.0, 0.0, 0.0]
+    seed = [10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
+    with (
+        firmware.MyCobot280Emulator() as emu,
+        serial.Serial(emu.port, 1000000, timeout=0.05) as port,
+    ):
+        start = _ask(port, firmware.Cmd.GET_ANGLES)
+        assert _ask(port, firmware.Cmd.SEND_COORDS, _i16s(unreachable, coords_scale) + b"\x32\x00")
+        assert _ask(port, firmware.Cmd.IS_MOVING) == b"\x00"
+        time.sleep(0.1)
+        assert _ask(port, firmware.Cmd.GET_ANGLES) == start
+        assert _ask(port, firmware.Cmd.GET_ERROR_INFO) == b"\x20"
+
+        _ask(port, firmware.Cmd.CLEAR_ERROR_INFO)
+        payload = _i16s(unreachable, coords_scale) + _i16s(seed, [100.0] * 6)
+        reply = _ask(port, firmware.Cmd.SOLVE_INV_KINEMATICS, payload)
+        assert reply == _i16s(seed, [100.0] * 6)
+        assert _ask(port, firmware.Cmd.GET_ERROR_INFO) == b"\x20"
+
+        # A reachable target for contrast: solved, and no error.
+        _ask(port, firmware.Cmd.CLEAR_ERROR_INFO)
+        angles = [30.0, -20.0, -60.0, -10.0, 5.0, 15.0]
+        target = firmware.matrix_to_pose(firmware.urdf_flange(angles))
+        payload = _i16s(target, coords_scale) + _i16s(seed, [100.0] * 6)
+        raw = struct.unpack(">6h", _ask(port, firmware.Cmd.SOLVE_INV_KINEMATICS, payload))
+        solved = [v / 100.0 for v in raw]
+        assert _ask(port, firmware.Cmd.GET_ERROR_INFO) == b"\x00"
+        mm, deg = _errors(pose_to_matrix(target), firmware.urdf_flange(solved))
+        assert mm <= 0.5 and deg <= 0.1  # the wire rounds to 0.1 mm and 0.01°

@@ -107,16 +107,18 @@ motion commands; fresh mode 1 replaces the running motion. ``pause`` freezes pro
 a motion command re-locks released servos (the real arm stiffens when commanded) but is
 ignored while the power is off.
 
-*Kinematics.* Where the emulated arm is comes from the vendor's model, not the controller's:
-the flange pose of the joint angles (``get_coords``, the TCP the world hooks see, the start of
-a straight line) is the forward kinematics of Elephant Robotics' URDF of the 280 JN
-(``assistd/data/urdf/mycobot_280_jn.urdf``) evaluated by ikpy, with its two wrist offsets set
-to the firmware's d4 and d5 below (the published URDF has 64.62 and 73.18 mm) and its root moved
-up 25.34 mm to the firmware's base frame; URDF joint *i* is ``radians(angle_i)``
-(``tests/test_urdf_kinematics.py`` derives the mapping and measures the agreement). So a wrong
-length, sign or zero in :mod:`assistd.execution.kinematics` (re-exported here) shows: its IK,
-which the emulator still uses to choose joint angles, would put this arm somewhere else than
-commanded. The standard DH table of the myCobot 280 (Elephant Robotics) that the firmware uses::
+*Kinematics.* The emulated arm's kinematics are the vendor's model, not the controller's: the
+flange pose of the joint angles (``get_coords``, ``is_in_position``, the TCP the world hooks
+see, the start of a straight line) is the forward kinematics of Elephant Robotics' URDF of the
+280 JN (``assistd/data/urdf/mycobot_280_jn.urdf``) evaluated by ikpy, with its two wrist
+offsets set to the firmware's d4 and d5 below (the published URDF has 64.62 and 73.18 mm) and
+its root moved up 25.34 mm to the firmware's base frame; URDF joint *i* is ``radians(angle_i)``
+(``tests/test_urdf_kinematics.py`` derives the mapping and measures the agreement). Joint angles
+for coordinates (``send_coords``, every step of a straight line, ``solve_inv_kinematics``)
+come from :func:`urdf_inverse_kinematics`, a numerical IK of that same chain (scipy least
+squares). So a wrong length, sign or zero in :mod:`assistd.execution.kinematics` (re-exported
+here, unused by the arm) shows: the controller's plan would not be where this arm goes. The
+standard DH table of the myCobot 280 (Elephant Robotics) that the firmware uses::
 
     joint   d (mm)   a (mm)   alpha    theta offset
     1       131.22   0        +pi/2    0
@@ -129,9 +131,11 @@ commanded. The standard DH table of the myCobot 280 (Elephant Robotics) that the
 which puts the flange at (45.6, -63.4, 412.67) mm, (rx, ry, rz) = (-90, 0, -90)° at zero angles
 (412.67 mm is the z limit pymycobot itself enforces). Coordinates are the flange pose in the
 base frame, orientation as fixed-axis XYZ Euler angles (R = Rz(rz)·Ry(ry)·Rx(rx)), unless end
-type 1 is set, in which case the tool reference (0x81) is applied. IK is the closed form of
-this UR-like geometry (up to 8 solutions), each verified by FK; the solution within the joint
-limits closest to the current angles wins. A target without a solution is ignored and sets
+type 1 is set, in which case the tool reference (0x81) is applied. IK solves for the URDF
+flange within 0.5 mm and 0.1° of the target, inside the joint limits, from the current angles
+and, unless that lands near them, from a table start in each of the arm's eight branches
+(shoulder, elbow, wrist); the solution closest to the current angles wins (about 1 ms for a
+nearby target, 10–20 ms for a far one). A target without a solution is ignored and sets
 error 32, as the real firmware does. The world reference (0x83) is stored and echoed only.
 
 ``is_in_position`` accepts 1° per joint (angles) or 2 mm and 1° (coords); both in
@@ -200,13 +204,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from assistd.errors import ConfigError
+from assistd.execution.arm import JOINT_MAX_DEG, JOINT_MIN_DEG
+
+# Re-exported for the tests and tools that import them from here. The emulated arm's motion
+# uses none of the controller's FK or IK: it places and solves its arm with the URDF below
+# (urdf_flange, urdf_inverse_kinematics). What it still shares are the wire conventions
+# (pose_to_matrix / matrix_to_pose, the firmware's XYZ Euler angles) and the stick figure it
+# reports for drawing (joint_origins).
 from assistd.execution.kinematics import (
     DH_A_MM,
     DH_ALPHA_RAD,
     DH_D_MM,
     DH_THETA_OFFSET_RAD,
-    JOINT_MAX_DEG,
-    JOINT_MIN_DEG,
     forward_kinematics,
     inverse_kinematics,
     joint_origins,
@@ -240,6 +249,7 @@ __all__ = [
     "matrix_to_pose",
     "pose_to_matrix",
     "urdf_flange",
+    "urdf_inverse_kinematics",
 ]
 
 log = logging.getLogger(__name__)
@@ -290,6 +300,186 @@ def urdf_flange(angles_deg: Six) -> Mat:
     t[:3, 3] *= 1000.0
     t[2, 3] -= URDF_BASE_OFFSET_MM
     return t
+
+
+def _urdf_frames(angles_deg: Six) -> NDArray[np.float64]:
+    """The root, then each joint's child link (its z axis the joint's axis), then the flange:
+    ``(7, 4, 4)`` in the firmware's base frame (mm) by the vendor's URDF; the last is
+    :func:`urdf_flange`."""
+    q = [0.0, *(math.radians(float(a)) for a in angles_deg)]
+    frames = np.array(_urdf_chain().forward_kinematics(q, full_kinematics=True), np.float64)
+    frames[:, :3, 3] *= 1000.0
+    frames[:, 2, 3] -= URDF_BASE_OFFSET_MM
+    return frames
+
+
+# IK of the URDF chain (see *Kinematics* above). A solution must put urdf_flange within these
+# of the target.
+_IK_TOLERANCE_MM: Final = 0.5
+_IK_TOLERANCE_DEG: Final = 0.1
+# The orientation residual is this many mm times R − R_target (whose norm is about √2 times the
+# angle between them): 0.1° then weighs about as much as 0.5 mm.
+_IK_ROTATION_MM: Final = 200.0
+# A solution from the seed this close to it (largest joint change) is taken as it is.
+_IK_LOCAL_DEG: Final = 30.0
+# Evaluations per solve: from the seed (the nearby solutions of a straight line or a short move
+# converge in about 5), and from a table start.
+_IK_SEED_NFEV: Final = 12
+_IK_TABLE_NFEV: Final = 20
+# A solve that ran out of evaluations this close (residual norm, mm) goes on with this many.
+_IK_FINISH_MM: Final = 5.0
+_IK_FINISH_NFEV: Final = 50
+# Unbounded solutions at most this far outside a joint's limits are solved again bounded.
+_IK_CLIP_DEG: Final = 3.0
+_IK_TABLE_SIZE: Final = 4096
+
+
+class _PoseError:
+    """The flange's pose error at joint angles (deg) as least-squares residuals (mm: position,
+    then the weighted rotation-matrix difference) with their Jacobian; one URDF FK per point."""
+
+    def __init__(self, target: Mat) -> None:
+        self.p = np.array(target[:3, 3], dtype=np.float64)
+        self.r = np.array(target[:3, :3], dtype=np.float64)
+        self._key = b""
+        self._frames = np.empty((7, 4, 4))
+
+    def _at(self, q: Vec) -> NDArray[np.float64]:
+        key = q.tobytes()
+        if key != self._key:
+            self._frames, self._key = _urdf_frames(q), key
+        return self._frames
+
+    def residual(self, q: Vec) -> Vec:
+        flange = self._at(q)[-1]
+        turn = _IK_ROTATION_MM * (flange[:3, :3] - self.r)
+        return np.concatenate([flange[:3, 3] - self.p, turn.ravel()])
+
+    def jacobian(self, q: Vec) -> Mat:
+        frames = self._at(q)
+        flange = frames[-1]
+        axes, origins = frames[1:7, :3, 2], frames[1:7, :3, 3]
+        skew = np.zeros((6, 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = axes[:, 2], -axes[:, 1], axes[:, 0]
+        # Joint i turning by dθ about its axis ω_i through o_i moves the flange by
+        # ω_i × (p − o_i) dθ and turns it by [ω_i]× R dθ.
+        jac = np.empty((12, 6))
+        jac[:3] = np.einsum("ijk,ik->ji", skew, flange[:3, 3] - origins)
+        jac[3:] = _IK_ROTATION_MM * (skew @ flange[:3, :3]).reshape(6, 9).T
+        return jac * (math.pi / 180.0)
+
+    def solve(self, start: Vec, low: Vec, high: Vec, max_nfev: int) -> Vec | None:
+        """Least squares from ``start``: angles within the limits that reach the target, or None.
+
+        Levenberg–Marquardt first (unbounded: several times cheaper per iteration than scipy's
+        bounded solver, and most solutions lie well inside the limits). Its solution is turned
+        by whole turns into the limits where it can be; one just outside them is solved again
+        with the limits as bounds from where they clip it; one far outside is another branch.
+        """
+        from scipy.optimize import least_squares  # type: ignore[import-untyped]
+
+        tol = {"xtol": 1e-12, "ftol": 1e-12, "gtol": 1e-12}
+        x0 = np.clip(start, low, high)
+        fit = least_squares(
+            self.residual, x0, jac=self.jacobian, method="lm", max_nfev=max_nfev, **tol
+        )
+        if fit.status == 0 and float(np.linalg.norm(fit.fun)) < _IK_FINISH_MM:
+            # Out of evaluations close to a solution (slow near a singularity): finish it.
+            fit = least_squares(
+                self.residual,
+                fit.x,
+                jac=self.jacobian,
+                method="lm",
+                max_nfev=_IK_FINISH_NFEV,
+                **tol,
+            )
+        q = np.asarray(fit.x, dtype=np.float64)
+        q = q - 360.0 * np.round((q - 0.5 * (low + high)) / 360.0)
+        outside = float(np.max(np.maximum(low - q, q - high)))
+        if outside > 0.0:
+            if not fit.success or outside > _IK_CLIP_DEG:
+                return None
+            fit = least_squares(
+                self.residual,
+                np.clip(q, low, high),
+                jac=self.jacobian,
+                bounds=(low, high),
+                method="trf",
+                max_nfev=max_nfev,
+                **tol,
+            )
+            q = np.clip(np.asarray(fit.x, dtype=np.float64), low, high)
+        return q if self.reached_by(q) else None
+
+    def reached_by(self, q: Vec) -> bool:
+        from scipy.spatial.transform import Rotation  # type: ignore[import-untyped]
+
+        flange = urdf_flange(q)
+        if float(np.linalg.norm(flange[:3, 3] - self.p)) > _IK_TOLERANCE_MM:
+            return False
+        turn = float(Rotation.from_matrix(self.r.T @ flange[:3, :3]).magnitude())
+        return math.degrees(turn) <= _IK_TOLERANCE_DEG
+
+
+@functools.cache
+def _ik_table() -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int_]]:
+    """Starting points for targets far from the seed: random configurations within the default
+    limits, their flanges, and which of the eight branches each is in: the wrist's (joint 5's
+    origin's) side of the plane through joint 1's and joint 2's axes, the elbow's side of
+    straight (joint 3 at 0), and the wrist's side of its singularity (joint 5 at −90, where
+    joints 4 and 6 align). Built once (about 0.2 s)."""
+    angles = np.random.default_rng(280).uniform(
+        JOINT_MIN_DEG, JOINT_MAX_DEG, size=(_IK_TABLE_SIZE, 6)
+    )
+    frames = np.stack([_urdf_frames(q) for q in angles])
+    normal = np.cross(frames[:, 1, :3, 2], frames[:, 2, :3, 2])
+    wrist = frames[:, 5, :3, 3] - frames[:, 1, :3, 3]
+    shoulder = np.einsum("ij,ij->i", normal, wrist) >= 0.0
+    branch = 4 * shoulder + 2 * (angles[:, 2] >= 0.0) + (angles[:, 4] >= -90.0)
+    return angles, frames[:, -1], branch.astype(np.int_)
+
+
+def urdf_inverse_kinematics(
+    target: Mat,
+    seed_deg: Six,
+    joint_min: Six = JOINT_MIN_DEG,
+    joint_max: Six = JOINT_MAX_DEG,
+) -> Vec | None:
+    """Joint angles (deg) within the limits that put the URDF's flange (:func:`urdf_flange`)
+    at ``target`` (4×4, mm) to within 0.5 mm and 0.1°, the nearest found to ``seed_deg``;
+    None where none is found (unreachable, or reachable only outside the limits).
+
+    Least squares from the seed first: a solution near it (each step of a straight line, a
+    short move) is the answer. Otherwise also from the configuration of each of the eight
+    branches whose flange is nearest the target in a table (:func:`_ik_table`); of all the
+    solutions, the one nearest the seed (sum of squared joint changes) wins. About 1 ms near
+    the seed, 10–20 ms from far away.
+    """
+    low = np.asarray(joint_min, dtype=np.float64)
+    high = np.asarray(joint_max, dtype=np.float64)
+    if np.any(low > high):
+        return None
+    high = np.maximum(high, low + 1e-9)  # least_squares wants each lower bound below its upper
+    seed = np.asarray(seed_deg, dtype=np.float64)
+    error = _PoseError(target)
+    first = error.solve(seed, low, high, _IK_SEED_NFEV)
+    if first is not None and float(np.max(np.abs(first - seed))) <= _IK_LOCAL_DEG:
+        return first
+    found = [] if first is None else [first]
+    angles, flanges, branch = _ik_table()
+    gap = np.linalg.norm(flanges[:, :3, 3] - error.p, axis=1) + _IK_ROTATION_MM * np.linalg.norm(
+        flanges[:, :3, :3] - error.r, axis=(1, 2)
+    )
+    order = np.argsort(gap)
+    _, nearest = np.unique(branch[order], return_index=True)  # first in order of each branch
+    for i in order[nearest]:
+        q = error.solve(angles[i], low, high, _IK_TABLE_NFEV)
+        if q is not None:
+            found.append(q)
+    if not found:
+        return None
+    return min(found, key=lambda q: float(np.sum((q - seed) ** 2)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -752,6 +942,7 @@ class _ArmModel:
 
     def __init__(self, cfg: EmulatorConfig, hooks: ArmWorldHooks, now: float) -> None:
         _urdf_chain()  # load the arm model (about a second) before any command waits on it
+        _ik_table()
         self.cfg = cfg
         self.hooks = hooks
         self.now = now
@@ -816,7 +1007,7 @@ class _ArmModel:
         start = m.done
         for k in range(1, steps + 1):
             at = start + (s - start) * k / steps
-            q = inverse_kinematics(
+            q = urdf_inverse_kinematics(
                 _interpolate(m.start, m.target, at), self.angles, *self._limits()
             )
             if q is None or float(np.max(np.abs(q - self.angles))) > _MAX_LINEAR_STEP_DEG:
@@ -935,7 +1126,7 @@ class _ArmModel:
             return
         start_angles = self._tail_angles()
         flange_goal = self._flange_target(coords)
-        goal = inverse_kinematics(flange_goal, start_angles, *self._limits())
+        goal = urdf_inverse_kinematics(flange_goal, start_angles, *self._limits())
         if goal is None:
             self.error = _ERR_NO_IK  # the real firmware ignores such a target
             return
@@ -1203,7 +1394,7 @@ class _ArmModel:
     def _h_is_in_position(self, p: bytes) -> bytes:
         if p[12] == 1:
             want = pose_to_matrix(self._decode_coords(p))
-            have = forward_kinematics(self.angles) @ self._end_matrix()
+            have = urdf_flange(self.angles) @ self._end_matrix()
             dist = float(np.linalg.norm(want[:3, 3] - have[:3, 3]))
             turn = math.degrees(_rotation_angle(want[:3, :3], have[:3, :3]))
             ok = dist <= self.cfg.in_position_tolerance_mm and (
@@ -1324,7 +1515,7 @@ class _ArmModel:
 
     def _h_solve_ik(self, p: bytes) -> bytes:
         coords, seed = self._decode_coords(p), self._decode_angles(p, 12)
-        q = inverse_kinematics(self._flange_target(coords), seed, *self._limits())
+        q = urdf_inverse_kinematics(self._flange_target(coords), seed, *self._limits())
         if q is None:
             self.error = _ERR_NO_IK
             q = np.asarray(seed)
