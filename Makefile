@@ -43,8 +43,8 @@ system-deps:
 	fi
 
 lint: $(VENV)/.test-deps
-	$(BIN)/ruff check assistd tests
-	$(BIN)/ruff format --check assistd tests
+	$(BIN)/ruff check assistd tests tools
+	$(BIN)/ruff format --check assistd tests tools
 
 typecheck: $(VENV)/.test-deps
 	$(BIN)/mypy assistd
