@@ -45,6 +45,7 @@ system-deps:
 lint: $(VENV)/.test-deps
 	$(BIN)/ruff check assistd tests tools
 	$(BIN)/ruff format --check assistd tests tools
+	$(BIN)/lint-imports
 
 typecheck: $(VENV)/.test-deps
 	$(BIN)/mypy assistd
@@ -53,4 +54,4 @@ test: system-deps lint typecheck
 	$(BIN)/pytest -q
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache .import_linter_cache

@@ -32,7 +32,7 @@ from assistd.logs import configure_logging, register_secret
 from assistd.types import Decision
 
 if TYPE_CHECKING:
-    from assistd.execution.arm import Arm
+    from assistd.arms.base import Arm
 
 app = typer.Typer(
     name="assistd",
@@ -329,7 +329,7 @@ def _run_pipeline(
     import contextlib
 
     from assistd import signals
-    from assistd.execution.calibration import load_from_config
+    from assistd.geometry.calibration import load_from_config
     from assistd.pipeline import build_pipeline
     from assistd.session.recorder import SessionRecorder
 
@@ -583,10 +583,11 @@ def calibrate_symbols(
     <folder>/<name>.png (faces of symbols not taught now are kept; of two blocks with the
     same label, the face with more contrast), then the frame is read again with them. Exit
     0 when every labelled block then reads as labelled, 1 when some do not, 2 on bad input."""
-    from assistd.perception import teach
 
     cfg = _load(config)
     _setup_logging(cfg, level="warning")
+    from assistd import teach_symbols as teach
+
     try:
         parsed_labels = teach.parse_labels(labels) if labels is not None else None
         ok = teach.teach_symbols(
@@ -856,7 +857,7 @@ def bench_monitor_cmd(
     frames: Annotated[int | None, typer.Option(help="Limit the footage to N frames.")] = None,
 ) -> None:
     """The event monitor (640×480 RGB-D in, decisions out) against full-resolution Farneback."""
-    from assistd.bench import bench_monitor
+    from assistd.bench.monitor import bench_monitor
 
     _setup_logging(level="warning")  # the monitor's per-event lines would drown the figures
     result = bench_monitor(max_frames=frames)
@@ -876,7 +877,7 @@ def bench_monitor_cmd(
 @bench_app.command("sim")
 def bench_sim_cmd(json_out: JsonOption = False) -> None:
     """Simulator rendering speed at 640×480 with the person in view."""
-    from assistd.bench import bench_sim
+    from assistd.bench.monitor import bench_sim
 
     _setup_logging(level="warning")
     result = bench_sim()
@@ -907,7 +908,7 @@ def bench_segment_cmd(
     frames: Annotated[int | None, typer.Option(help="Only the first N scenes.", min=1)] = None,
 ) -> None:
     """Parsing of 640×480 simulator scenes: ms per frame, recall/precision, grasp error."""
-    from assistd.perception.bench import bench_segment
+    from assistd.bench.segment import bench_segment
 
     _setup_logging(level="warning")
     try:
@@ -943,7 +944,7 @@ def bench_symbols_cmd(
     ] = None,
 ) -> None:
     """The default symbol reader on blocks printed in held-out fonts, at 0.5–0.7 m."""
-    from assistd.perception.symbol_bench import bench_symbols
+    from assistd.bench.symbols import bench_symbols
 
     _setup_logging(level="warning")
     try:
@@ -1032,7 +1033,7 @@ def plan_event(
     raise typer.Exit(0 if result.ok else 1)
 
 
-# --- assistd arm: bring-up (assistd.execution.bringup) -------------------------------------
+# --- assistd arm: bring-up (assistd.arm_command) -------------------------------------
 
 arm_app = typer.Typer(
     help="Arm bring-up with the controller's own code: status, home, gripper, pick-place. "
@@ -1088,8 +1089,8 @@ def _arm_run(
     (config, calibration, a target the safety limits refuse). A dry run (arm.kind "none")
     says DRY RUN before and after, and prints the commands it would have sent, not a report
     of motion that never happened."""
+    from assistd.arms.dry_run import DryRunArm
     from assistd.errors import ArmError
-    from assistd.execution.dry_run import DryRunArm
     from assistd.execution.primitives import SafetyViolation
 
     options: _ArmOptions = ctx.obj
@@ -1131,7 +1132,7 @@ def _arm_run(
 @arm_app.command("status")
 def arm_status_cmd(ctx: typer.Context) -> None:
     """Connect and print angles, tool pose, gripper and power."""
-    from assistd.execution.bringup import arm_status
+    from assistd.arm_command import arm_status
 
     _arm_run(ctx, lambda o, arm: arm_status(o.config, arm, port=o.port, baud=o.baud))
 
@@ -1139,7 +1140,7 @@ def arm_status_cmd(ctx: typer.Context) -> None:
 @arm_app.command("home")
 def arm_home_cmd(ctx: typer.Context) -> None:
     """Go to the observation pose (out of the camera's view of the work area)."""
-    from assistd.execution.bringup import arm_home
+    from assistd.arm_command import arm_home
 
     _arm_run(ctx, lambda o, arm: arm_home(o.config, arm, port=o.port, baud=o.baud))
 
@@ -1155,7 +1156,7 @@ def arm_gripper_cmd(
     action: Annotated[GripperAction, typer.Argument(help="open or close")],
 ) -> None:
     """Open or close the gripper."""
-    from assistd.execution.bringup import arm_gripper
+    from assistd.arm_command import arm_gripper
 
     which: Literal["open", "close"] = "open" if action is GripperAction.open else "close"
     _arm_run(ctx, lambda o, arm: arm_gripper(o.config, which, arm, port=o.port, baud=o.baud))
@@ -1170,7 +1171,7 @@ def arm_pick_place_cmd(
     target: Annotated[str, typer.Option("--to", help="Place at X,Y (base-frame mm).")],
 ) -> None:
     """Pick at --from and place at --to with the controller's primitives (checked first)."""
-    from assistd.execution.bringup import arm_pick_place, parse_xy
+    from assistd.arm_command import arm_pick_place, parse_xy
 
     try:
         source_mm, target_mm = parse_xy(source), parse_xy(target)
@@ -1192,7 +1193,7 @@ def bench_execution_cmd(
     limit: Annotated[int | None, typer.Option(help="Only the first N scenarios.", min=1)] = None,
 ) -> None:
     """Robot-phase success rate in the simulator, without and with retries."""
-    from assistd.execution.bench import bench_execution
+    from assistd.bench.execution import bench_execution
 
     _setup_logging(level="error")
     result = asyncio.run(bench_execution(seeds=tuple(range(seeds)), limit=limit))
@@ -1236,7 +1237,7 @@ def bench_pipeline_cmd(
     ] = None,
 ) -> None:
     """The closed loop, zero-latency planner: overhead to the arm, loop lag, payload, calls."""
-    from assistd.bench_pipeline import bench_pipeline
+    from assistd.bench.pipeline import bench_pipeline
 
     _setup_logging(level="error")
     r = asyncio.run(
@@ -1310,7 +1311,7 @@ def bench_soak_cmd(
     ] = None,
 ) -> None:
     """The daemon on accelerated simulated time: memory, loop lag, dropped frames, tasks."""
-    from assistd.bench_pipeline import bench_soak
+    from assistd.bench.pipeline import bench_soak
 
     _setup_logging(level="error")
     r = asyncio.run(

@@ -30,6 +30,7 @@ from pydantic import (
 )
 
 from assistd.errors import ConfigError
+from assistd.fonts import typeface
 from assistd.package_data import CALIBRATION_DIR
 
 if sys.version_info >= (3, 11):
@@ -143,8 +144,6 @@ class SimCamera(Section):
     @field_validator("block_font")
     @classmethod
     def _known_font(cls, name: str | None) -> str | None:
-        from assistd.sim.typefaces import typeface
-
         if name is not None:
             typeface(name)  # ValueError naming the known faces
         return name

@@ -256,7 +256,7 @@ def _status_within(url: str, headers: dict[str, str], timeout_s: float) -> int:
 
 
 def check_calibration(config: Config, today: dt.date | None = None) -> Check:
-    from assistd.execution.calibration import load_from_config
+    from assistd.geometry.calibration import load_from_config
 
     try:
         calibration = load_from_config(config.calibration)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
+from assistd.arms.base import Arm
 from assistd.channels import Channel, Overflow
 from assistd.config import Config, RecordingCamera, SimCamera
 from assistd.errors import ArmError, ConfigError, RecordingError
@@ -30,9 +31,8 @@ from assistd.events.human_watch import HumanWatch
 from assistd.events.monitor import EventMonitor
 from assistd.events.records import EventLog, event_record
 from assistd.events.roi import workspace_roi
-from assistd.execution.arm import Arm
-from assistd.execution.calibration import Calibration, load_calibration, load_from_config
 from assistd.frame_tap import FrameTap
+from assistd.geometry.calibration import Calibration, load_calibration, load_from_config
 from assistd.logs import get_logger
 from assistd.session.recorder import SessionRecorder
 from assistd.sources.base import FrameSource
@@ -219,7 +219,7 @@ class Pipeline:
 def open_arm(config: Config, source: FrameSource) -> Arm:
     """The configured arm (not yet connected). A sim arm with the sim camera is bound to the
     simulated world: it moves blocks there and appears in the frames."""
-    from assistd.execution.bringup import open_arm as open_configured_arm
+    from assistd.arms.factory import open_arm as open_configured_arm
 
     camera = config.camera
     if config.arm.kind == "sim" and isinstance(camera, SimCamera):
@@ -302,7 +302,7 @@ def build_pipeline(
     planning = config.planner.kind != "none"
     jsonl = [p for p in (events_jsonl, session.root / "events.jsonl" if session else None) if p]
     # Without a planner the PNG snapshots are the event's record; with one, the event
-    # directory (assistd.planning.event_dir) holds the images the planner saw.
+    # directory (assistd.session.event_dir) holds the images the planner saw.
     save_pngs = session is not None and config.session.save_snapshots and not planning
     event_log = EventLog(jsonl, session.root / "events" if save_pngs and session else None)
 
@@ -402,10 +402,10 @@ def _build_controller(
     """The decision stage and everything it drives: parser, planner, robot phase, sinks."""
     from assistd.controller import Controller, NullSink
     from assistd.perception.parser import Parser
-    from assistd.perception.payload import build_payload
     from assistd.planning.factory import open_planner
+    from assistd.planning.payload import build_payload
     from assistd.robot_phase import RobotPhase
-    from assistd.session.event_sink import SessionEventSink
+    from assistd.session_sink import SessionEventSink
 
     calibration = load_from_config(config.calibration)
     parser = Parser.from_config(config, calibration)

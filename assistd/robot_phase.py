@@ -15,20 +15,20 @@ import itertools
 import numpy as np
 import numpy.typing as npt
 
+from assistd.arms.base import Arm
+from assistd.arms.dry_run import DryRunArm
+from assistd.arms.mycobot import MyCobotArm, MyCobotSettings
 from assistd.config import Config
 from assistd.controller import ActResult, Parser
 from assistd.events.human_watch import HumanWatch, corridor_mask
-from assistd.execution.arm import Arm
-from assistd.execution.calibration import Calibration
 from assistd.execution.controller_step import ControllerStep
-from assistd.execution.dry_run import DryRunArm
 from assistd.execution.executor import Executor
 from assistd.execution.grounding import GroundedPlan, Grounder, GroundingError
-from assistd.execution.kinematics import dh_frames_many, inverse_kinematics
-from assistd.execution.mycobot import MyCobotArm, MyCobotSettings
 from assistd.execution.primitives import MotionConfig, Primitives, SafetyLimits
 from assistd.execution.verify import Verifier, VerifySettings
 from assistd.frame_tap import FrameTap
+from assistd.geometry.calibration import Calibration
+from assistd.geometry.kinematics import dh_frames_many, inverse_kinematics
 from assistd.logs import get_logger
 from assistd.types import Event, Frame, Intrinsics, ObjectMap, Outcome, Plan
 

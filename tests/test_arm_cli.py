@@ -12,9 +12,9 @@ import re
 import pytest
 from typer.testing import CliRunner
 
+from assistd.arms.sim import WorldHooks
 from assistd.cli import _print_decision, app
-from assistd.execution.calibration import load_default
-from assistd.execution.sim_arm import WorldHooks
+from assistd.geometry.calibration import load_default
 from assistd.sim.firmware import Cmd, MyCobot280Emulator
 from assistd.sim.world import Pose2D, World
 from assistd.types import Decision, DecisionStatus, Outcome

@@ -27,11 +27,11 @@ from assistd.config import Config, PlannerConfig
 from assistd.errors import SessionError
 from assistd.planning.base import PlanResult
 from assistd.planning.contract import MAX_OBJECT_ID, plan_json_schema
-from assistd.planning.event_dir import read_event_dir, write_event_dir, write_plan_records
 from assistd.planning.validate import validate_plan
 from assistd.planning.vlm import RECORD_BODY_CHARS
 from assistd.planning.vlm_planner import VlmPlanner
 from assistd.session import layout
+from assistd.session.event_dir import read_event_dir, write_event_dir, write_plan_records
 from assistd.session.recorder import SessionRecorder
 from assistd.types import Decision, DecisionStatus, WaitAction
 from tests.fake_vlm import (

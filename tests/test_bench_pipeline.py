@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from assistd.bench_pipeline import (
+from assistd.bench.pipeline import (
     Histogram,
     bench_pipeline,
     bench_soak,

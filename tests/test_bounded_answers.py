@@ -22,11 +22,11 @@ from pydantic import SecretStr, ValidationError
 from assistd.config import Config, PlannerConfig
 from assistd.doctor import check_endpoint
 from assistd.planning.base import PlanResult
-from assistd.planning.event_dir import write_event_dir, write_plan_records
 from assistd.planning.prompts import PromptSet
 from assistd.planning.replay import ReplayPlanner
 from assistd.planning.vlm import RECORD_BODY_CHARS
 from assistd.planning.vlm_planner import VlmPlanner
+from assistd.session.event_dir import write_event_dir, write_plan_records
 from tests.fake_vlm import API_KEY, GOOD_PLAN, FakeVLM, Stream, completion, make_request
 
 LIMIT = 200_000

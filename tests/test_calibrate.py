@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from assistd.arms.base import OBSERVATION_ANGLES, Pose
 from assistd.cli import app
 from assistd.config import Config, HandEyeConfig, SafetyConfig
 from assistd.errors import CalibrationError, ConfigError
-from assistd.execution.arm import OBSERVATION_ANGLES, Pose
-from assistd.execution.calibration import DEFAULT_DIR, load_calibration, load_default
 from assistd.execution.primitives import SafetyLimits
+from assistd.geometry.calibration import DEFAULT_DIR, load_calibration, load_default
 from assistd.handeye.camera import Camera
 from assistd.handeye.marker import MarkerSpec
 from assistd.handeye.poses import PosePlan, generate_poses, load_poses

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from assistd import teach_symbols as teach
 from assistd.cli import app
 from assistd.config import Config, load_config
-from assistd.execution.calibration import Calibration, load_calibration, load_from_config
+from assistd.geometry.calibration import Calibration, load_calibration, load_from_config
 from assistd.package_data import CALIBRATION_DIR
-from assistd.perception import teach
 from assistd.perception.parser import Parser
 from assistd.perception.symbols import FILE_NAMES
 from assistd.sim.render import Renderer

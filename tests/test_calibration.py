@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from assistd.config import CalibrationConfig
 from assistd.errors import ConfigError
-from assistd.execution.calibration import (
+from assistd.geometry.calibration import (
     DEFAULT_DIR,
     Calibration,
     load_calibration,

@@ -14,7 +14,7 @@ import pytest
 from assistd.channels import Channel, Overflow
 from assistd.config import Config
 from assistd.controller import ActResult, Controller
-from assistd.execution.calibration import load_default
+from assistd.geometry.calibration import load_default
 from assistd.perception.parser import Parser
 from assistd.planning.base import Mode, PlannerPayload, PlanRequest, PlanResult
 from assistd.sim.scenarios import get_scenario

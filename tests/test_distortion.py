@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 
 from assistd.config import Config, RecordingCamera
-from assistd.execution.calibration import IntrinsicsFile, load_default
+from assistd.geometry.calibration import IntrinsicsFile, load_default
 from assistd.handeye.marker import MarkerDetector, MarkerSpec, _undistort_maps, project
-from assistd.planning.event_dir import read_event_dir, write_event_dir
+from assistd.session.event_dir import read_event_dir, write_event_dir
 from assistd.sources.realsense import RealSenseSource, from_rs_intrinsics
 from assistd.sources.rs_sdk import rs
 from assistd.sources.rs_writer import write_recording

@@ -14,7 +14,7 @@ from assistd.config import MonitorConfig
 from assistd.events.always_on import AlwaysOnTrigger
 from assistd.events.monitor import EventMonitor, Phase
 from assistd.events.roi import workspace_roi
-from assistd.execution.calibration import load_default
+from assistd.geometry.calibration import load_default
 from assistd.sim.human import Hover, Move, Pause, Step
 from assistd.sim.render import Box
 from assistd.sim.scenarios import get_scenario

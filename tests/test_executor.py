@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from assistd.arms.base import OBSERVATION_ANGLES, Angles, Arm, ArmStatus, Grip, Pose
+from assistd.arms.sim import WorldHooks, open_sim_arm
+from assistd.bench.execution import FAST_SETTINGS, SimRig, sim_config
 from assistd.config import SafetyConfig
-from assistd.execution.arm import OBSERVATION_ANGLES, Angles, Arm, ArmStatus, Grip, Pose
-from assistd.execution.bench import FAST_SETTINGS, SimRig, sim_config
-from assistd.execution.calibration import load_default
 from assistd.execution.executor import Executor
 from assistd.execution.grounding import GroundedPlan, Grounder
 from assistd.execution.primitives import IsClear, MotionConfig, Primitives, SafetyLimits
-from assistd.execution.sim_arm import WorldHooks, open_sim_arm
+from assistd.geometry.calibration import load_default
 from assistd.sim.firmware import Cmd, FirmwareFaults, ReceivedFrame, Silence
 from assistd.sim.observe import observe_world
 from assistd.sim.world import Physics, Pose2D, World

@@ -34,13 +34,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from assistd.arms.mycobot import _bounded
+from assistd.arms.sim import SimArm
 from assistd.cli import app
 from assistd.config import SimCamera, SupervisorConfig, load_config
 from assistd.errors import CameraError, RecordingError
-from assistd.execution.calibration import Calibration, load_calibration
-from assistd.execution.mycobot import _bounded
 from assistd.execution.primitives import ClearanceGuard
-from assistd.execution.sim_arm import SimArm
+from assistd.geometry.calibration import Calibration, load_calibration
 from assistd.pipeline import Pipeline
 from assistd.session.reader import SessionReader
 from assistd.sim.firmware import FirmwareFaults, Silence

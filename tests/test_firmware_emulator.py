@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import serial
 
-from assistd.execution.kinematics import dh_frames, dh_frames_many
+from assistd.geometry.kinematics import dh_frames, dh_frames_many
 from assistd.sim.firmware import (
     JOINT_MAX_DEG,
     JOINT_MIN_DEG,

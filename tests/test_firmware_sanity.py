@@ -19,11 +19,11 @@ from collections.abc import Iterator
 
 import pytest
 
+from assistd.arms.base import OBSERVATION_ANGLES
+from assistd.arms.mycobot import MyCobotSettings
+from assistd.arms.sim import SimArm, open_sim_arm
 from assistd.config import ArmConfig
 from assistd.errors import ArmError
-from assistd.execution.arm import OBSERVATION_ANGLES
-from assistd.execution.mycobot import MyCobotSettings
-from assistd.execution.sim_arm import SimArm, open_sim_arm
 from assistd.sim.firmware import Cmd, FirmwareFaults, Silence
 
 FAST = MyCobotSettings(poll_interval_s=0.01, gripper_settle_s=0.05, stall_s=0.2)

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from assistd.config import ArmConfig, Config
-from assistd.execution.calibration import load_default
 from assistd.execution.geometry import TableGeometry, clearance_mm
 from assistd.execution.grounding import (
     GroundedPlan,
@@ -24,6 +23,7 @@ from assistd.execution.grounding import (
     PickTarget,
     PlaceTarget,
 )
+from assistd.geometry.calibration import load_default
 from assistd.sim.observe import observe_world
 from assistd.sim.render import NoiseModel, Renderer
 from assistd.sim.world import Pose2D, World

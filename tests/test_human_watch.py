@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from assistd.events.human_watch import HumanWatch, corridor_mask
-from assistd.execution.calibration import load_default
+from assistd.geometry.calibration import load_default
 from assistd.sim.render import Cylinder
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import FrameTruth, SimScene

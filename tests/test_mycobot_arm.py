@@ -25,20 +25,20 @@ import numpy as np
 import pytest
 import serial
 
-from assistd.config import ArmConfig, CalibrationConfig, Config, SafetyConfig
-from assistd.errors import ArmError
-from assistd.execution.arm import OBSERVATION_ANGLES, Pose
-from assistd.execution.bringup import (
+from assistd.arm_command import (
     arm_gripper,
     arm_home,
     arm_pick_place,
     arm_status,
-    open_arm,
     parse_xy,
 )
-from assistd.execution.calibration import DEFAULT_DIR, load_default
-from assistd.execution.dry_run import OBSERVATION_POSE, DryRunArm
-from assistd.execution.mycobot import MyCobotArm, MyCobotSettings, _pymycobot, wire_value
+from assistd.arms.base import OBSERVATION_ANGLES, Pose
+from assistd.arms.dry_run import OBSERVATION_POSE, DryRunArm
+from assistd.arms.factory import open_arm
+from assistd.arms.mycobot import MyCobotArm, MyCobotSettings, _pymycobot, wire_value
+from assistd.arms.sim import SimArm, WorldHooks, open_sim_arm
+from assistd.config import ArmConfig, CalibrationConfig, Config, SafetyConfig
+from assistd.errors import ArmError
 from assistd.execution.primitives import (
     GraspFailed,
     MotionConfig,
@@ -47,7 +47,7 @@ from assistd.execution.primitives import (
     SafetyViolation,
     WorkspaceOccupied,
 )
-from assistd.execution.sim_arm import SimArm, WorldHooks, open_sim_arm
+from assistd.geometry.calibration import DEFAULT_DIR, load_default
 from assistd.sim.firmware import (
     Cmd,
     EmulatorConfig,

@@ -7,9 +7,9 @@ import numpy as np
 
 from assistd.config import PerceptionConfig
 from assistd.events.roi import workspace_roi
-from assistd.execution.calibration import load_default
-from assistd.perception.payload import build_payload
+from assistd.geometry.calibration import load_default
 from assistd.planning.base import POST_MARKED, PRE
+from assistd.planning.payload import build_payload
 from assistd.types import Frame, Intrinsics, ObjectMap
 from tests.fake_vlm import instance
 

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from assistd.cli import app
 from assistd.config import Config
-from assistd.execution.calibration import load_default
+from assistd.geometry.calibration import load_default
 from assistd.perception.depth_segment import DepthSegmenter
 from assistd.perception.parser import Parser
 from assistd.sim.render import Renderer

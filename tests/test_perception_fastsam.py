@@ -20,10 +20,10 @@ import cv2
 import numpy as np
 import pytest
 
+from assistd.bench.parse_scenes import Scene, block_labels, match_masks, scene_set
 from assistd.config import Config, PerceptionConfig
 from assistd.errors import ConfigError
-from assistd.execution.calibration import Calibration, load_default
-from assistd.perception.evaluation import Scene, block_labels, match_masks, scene_set
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.perception.fastsam import FastSAMSegmenter, FastSAMSettings, filter_masks
 from assistd.perception.foreground import foreground
 from assistd.perception.geometry import SceneGeometry, TablePlane, fit_table_plane
@@ -371,8 +371,8 @@ def test_bench_segment_times_fastsam(
     fastsam_weights: Path, cal: Calibration, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The bench's fastsam path: timed, and scored against the truth of each frame."""
+    from assistd.bench.segment import bench_segment
     from assistd.perception import fastsam
-    from assistd.perception.bench import bench_segment
 
     scenes = scene_set(cal, seed=0)[:2]
     truth = {image_key(s.frame.color): everything_masks(s, cal)[:2] for s in scenes}

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.perception.geometry import (
     SceneGeometry,
     TablePlane,

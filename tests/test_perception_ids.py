@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from assistd.bench.parse_scenes import block_labels, match_masks
 from assistd.config import Config
-from assistd.execution.calibration import Calibration, load_default
-from assistd.perception.evaluation import block_labels, match_masks
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.perception.object_map import match_previous, reading_order
 from assistd.perception.parser import Parser
 from assistd.sim.render import Renderer

@@ -10,23 +10,23 @@ import numpy.typing as npt
 import pytest
 from structlog.testing import capture_logs
 
-from assistd.config import Config, PerceptionConfig
-from assistd.errors import ConfigError
-from assistd.execution.calibration import Calibration, load_default
-from assistd.logs import configure_logging
-from assistd.perception.bench import compare_pre_marks
-from assistd.perception.evaluation import (
+from assistd.bench.parse_scenes import (
     Scene,
     block_labels,
     match_masks,
     scene_set,
     top_face_polygon,
 )
+from assistd.bench.segment import compare_pre_marks
+from assistd.config import Config, PerceptionConfig
+from assistd.errors import ConfigError
+from assistd.geometry.calibration import Calibration, load_default
+from assistd.logs import configure_logging
 from assistd.perception.marks import draw_label, draw_marks, label_rect
 from assistd.perception.parser import Parser, ParseResult
-from assistd.perception.payload import build_payload, payload_size
 from assistd.perception.symbols import rectify_top
 from assistd.planning.base import JPEG_MAGIC, POST_MARKED, PRE
+from assistd.planning.payload import build_payload, payload_size
 from assistd.types import ObjectMap
 
 U8 = npt.NDArray[np.uint8]

@@ -13,9 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from assistd.config import Config
-from assistd.execution.calibration import Calibration, load_default
-from assistd.perception.evaluation import (
+from assistd.bench.parse_scenes import (
     Scene,
     SceneScore,
     block_labels,
@@ -24,6 +22,8 @@ from assistd.perception.evaluation import (
     score_map,
     summarise,
 )
+from assistd.config import Config
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.perception.geometry import SceneGeometry
 from assistd.perception.object_measure import measure_height
 from assistd.perception.parser import Parser, ParseResult

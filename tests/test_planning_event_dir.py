@@ -11,9 +11,9 @@ from typer.testing import CliRunner
 
 from assistd.cli import app
 from assistd.errors import SessionError
-from assistd.execution.calibration import load_default
+from assistd.geometry.calibration import load_default
 from assistd.planning.base import PlanRequest
-from assistd.planning.event_dir import read_event_dir, write_event_dir
+from assistd.session.event_dir import read_event_dir, write_event_dir
 from assistd.sim.scenarios import suite
 from assistd.types import ObjectInstance, ObjectMap
 from tests.fake_vlm import API_KEY, FakeVLM, completion, make_request, pick_place, plan_json

@@ -12,10 +12,10 @@ from pydantic import SecretStr
 from assistd.config import PlannerConfig
 from assistd.errors import SessionError
 from assistd.planning.base import PlanResult
-from assistd.planning.event_dir import write_event_dir, write_plan_records
 from assistd.planning.replay import ReplayPlanner, VirtualClock
 from assistd.planning.rules import RulesPlanner
 from assistd.planning.vlm_planner import VlmPlanner
+from assistd.session.event_dir import write_event_dir, write_plan_records
 from tests.fake_vlm import (
     API_KEY,
     GOOD_PLAN,
@@ -120,7 +120,7 @@ async def test_replay_from_a_session_by_event_id_then_by_order(tmp_path: Path) -
 
 
 async def test_replay_of_a_rules_decision_revalidates_the_answer(tmp_path: Path) -> None:
-    from assistd.execution.calibration import load_default
+    from assistd.geometry.calibration import load_default
     from assistd.sim.scenarios import suite
     from tests.test_planning_rules import object_map_of
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.planning.base import PlanResult
 from assistd.planning.rules import NO_COMPLETION, RulesPlanner
 from assistd.planning.validate import validate_plan

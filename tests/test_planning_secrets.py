@@ -19,8 +19,8 @@ from pydantic import SecretStr
 from assistd import logs
 from assistd.config import Config, PlannerConfig
 from assistd.logs import configure_logging
-from assistd.planning.event_dir import write_event_dir, write_plan_records
 from assistd.planning.vlm_planner import VlmPlanner
+from assistd.session.event_dir import write_event_dir, write_plan_records
 from assistd.session.recorder import SessionRecorder
 from assistd.types import Decision, DecisionStatus
 from tests.fake_vlm import API_KEY, GOOD_PLAN, FakeVLM, Reply, completion, make_request

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from assistd.execution.calibration import load_default
+from assistd.geometry.calibration import load_default
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
 from assistd.types import (

@@ -13,11 +13,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pytest
 
+from assistd.arms.base import OBSERVATION_ANGLES
+from assistd.bench.execution import FAST_SETTINGS
 from assistd.config import ArmConfig, SafetyConfig
-from assistd.execution.arm import OBSERVATION_ANGLES
-from assistd.execution.bench import FAST_SETTINGS
-from assistd.execution.calibration import load_default
 from assistd.execution.primitives import MotionConfig, Primitives, SafetyLimits
+from assistd.geometry.calibration import load_default
 from assistd.sim import arm_binding
 from assistd.sim.arm_binding import arm_primitives, bind_arm, open_scene_arm
 from assistd.sim.clock import RateClock, SceneClock

@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.sim.render import (
     Box,
     Cylinder,

@@ -7,7 +7,7 @@ import pytest
 
 from assistd.config import SimCamera
 from assistd.errors import SourceError
-from assistd.execution.calibration import load_default
+from assistd.geometry.calibration import load_default
 from assistd.sim.render import Cylinder, Renderer
 from assistd.sim.render_process import RenderProcess
 from assistd.sim.scenarios import get_scenario

@@ -13,7 +13,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.sim.scenarios import SUITES, Scenario, generate, get_scenario, suite
 from assistd.sim.world import Physics, Pose2D, World, display, from_display
 

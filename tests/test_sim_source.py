@@ -14,7 +14,7 @@ import pytest
 
 from assistd.config import RecordingCamera, SimCamera
 from assistd.errors import ConfigError, EndOfStream, RecordingError, SourceError
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.sim.export import export_scenario, load_truth, truth_path
 from assistd.sim.render import DEPTH_SCALE
 from assistd.sim.scenarios import Scenario, get_scenario, suite

@@ -11,23 +11,14 @@ import pytest
 
 from assistd.config import SimCamera, parse_config
 from assistd.errors import ConfigError
-from assistd.execution.calibration import Calibration, load_default
+from assistd.fonts import Typeface, names, rotation, typeface, typefaces
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.package_data import data_dir
 from assistd.sim.render import Renderer
 from assistd.sim.render_process import RenderProcess
 from assistd.sim.scenarios import get_scenario, suite
 from assistd.sim.scene import SimScene
-from assistd.sim.typefaces import (
-    HEIGHT_RANGE,
-    BlockPrint,
-    Typeface,
-    choose_print,
-    names,
-    print_top,
-    rotation,
-    typeface,
-    typefaces,
-)
+from assistd.sim.typefaces import HEIGHT_RANGE, BlockPrint, choose_print, print_top
 from assistd.sim.world import BLOCK_COLOR, SYMBOLS
 from assistd.sources.sim import SimSource
 

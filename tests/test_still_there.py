@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from assistd.config import Config
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.perception.parser import Parser
 from assistd.perception.still_there import moved_since
 from assistd.sim.scenarios import get_scenario

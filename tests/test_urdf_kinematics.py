@@ -3,7 +3,7 @@
 The model is Elephant Robotics' URDF of the myCobot 280 JN (``mycobot_ros``,
 ``mycobot_description/urdf/mycobot_280_jn/mycobot_280_jn.urdf``, shipped as
 ``assistd/data/urdf/mycobot_280_jn.urdf`` with its meshes stripped), loaded and evaluated by
-ikpy, not by :mod:`assistd.execution.kinematics`.
+ikpy, not by :mod:`assistd.geometry.kinematics`.
 
 Mapping between the firmware's angles and the URDF's joints (derived from the URDF's joint
 origins and axes, and asserted by :func:`test_joint_zeros_and_signs_match`):
@@ -56,11 +56,17 @@ import serial
 from ikpy.chain import Chain
 from numpy.typing import NDArray
 
-from assistd.execution.arm import JOINT_MAX_DEG, JOINT_MIN_DEG, OBSERVATION_ANGLES
-from assistd.execution.calibration import load_default
-from assistd.execution.kinematics import forward_kinematics, inverse_kinematics, pose_to_matrix
-from assistd.execution.mycobot import MyCobotSettings
+from assistd.arms.base import OBSERVATION_ANGLES
+from assistd.arms.mycobot import MyCobotSettings
 from assistd.execution.primitives import MotionConfig
+from assistd.geometry.calibration import load_default
+from assistd.geometry.kinematics import (
+    JOINT_MAX_DEG,
+    JOINT_MIN_DEG,
+    forward_kinematics,
+    inverse_kinematics,
+    pose_to_matrix,
+)
 from assistd.package_data import data_dir
 from assistd.sim import firmware
 

@@ -17,19 +17,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from assistd.config import ArmConfig, Config
-from assistd.execution.bench import (
+from assistd.arms.sim import WorldHooks
+from assistd.bench.execution import (
     SimRig,
     completion_plan,
     sim_config,
     world_truth,
 )
-from assistd.execution.calibration import load_default
+from assistd.config import ArmConfig, Config
 from assistd.execution.controller_step import ControllerStep, retry_plan
 from assistd.execution.executor import ActionRecord, ExecutionReport
 from assistd.execution.grounding import GroundedPlan, Grounder
-from assistd.execution.sim_arm import WorldHooks
 from assistd.execution.verify import Verdict, Verifier, VerifySettings
+from assistd.geometry.calibration import load_default
 from assistd.sim.firmware import Pose as FirmwarePose
 from assistd.sim.observe import ObservedMap, observe_world
 from assistd.sim.scenarios import suite

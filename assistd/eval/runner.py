@@ -27,11 +27,11 @@ from assistd.config import CalibrationConfig, Config, MonitorConfig, SimCamera
 from assistd.controller import ActResult, EventSink
 from assistd.errors import ConfigError
 from assistd.eval.trial import Mode, Region, TrialObject, TrialRecord
-from assistd.execution.calibration import Calibration, load_from_config
+from assistd.geometry.calibration import Calibration, load_from_config
 from assistd.logs import get_logger
 from assistd.planning.base import MODES, PlannerPayload, PlanResult
-from assistd.session.event_sink import SessionEventSink
 from assistd.session.recorder import SessionRecorder
+from assistd.session_sink import SessionEventSink
 from assistd.sim.human import HumanStyle
 from assistd.sim.scenarios import Scenario, suite
 from assistd.sim.scene import SimScene

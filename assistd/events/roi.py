@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from assistd.events.activity import Roi
-from assistd.execution.calibration import BoxEnvelope, Calibration
+from assistd.geometry.calibration import BoxEnvelope, Calibration
 from assistd.types import Intrinsics
 
 HAND_HEIGHT_M = 0.10

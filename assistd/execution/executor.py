@@ -31,8 +31,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from assistd.arms.base import Arm
 from assistd.errors import ArmError
-from assistd.execution.arm import Arm
 from assistd.execution.grounding import GroundedPlan, PickTarget, Target
 from assistd.execution.primitives import (
     GraspFailed,

@@ -11,7 +11,7 @@ Grounding and verification both need the same few conversions, done here once:
   it onto the plane of the object's top, so the camera's tilt is accounted for;
 * an image-relative relation (``left``, ``right``, ``above``, ``below``: what the planner saw
   in the marked image) → a unit direction on the table at a point
-  (:meth:`~assistd.execution.calibration.Calibration.image_axes_on_table`);
+  (:meth:`~assistd.geometry.calibration.Calibration.image_axes_on_table`);
 * footprints as rectangles on the table, and their clearance (separating-axis test).
 
 Units: millimetres and radians in the base frame; heights are above the table.
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from assistd.execution.calibration import Calibration
+from assistd.geometry.calibration import Calibration
 from assistd.types import Intrinsics, ObjectInstance, Relation
 
 FloatArray = npt.NDArray[np.float64]

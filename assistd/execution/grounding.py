@@ -58,10 +58,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from assistd.arms.base import OBSERVATION_ANGLES, Angles, Pose
 from assistd.config import Config
 from assistd.errors import ArmError, AssistdError
-from assistd.execution.arm import OBSERVATION_ANGLES, Angles, Pose
-from assistd.execution.calibration import Calibration, load_from_config
 from assistd.execution.geometry import (
     FloatArray,
     Footprint,
@@ -71,7 +70,6 @@ from assistd.execution.geometry import (
     wrap_period,
     wrap_rad,
 )
-from assistd.execution.kinematics import inverse_kinematics
 from assistd.execution.primitives import (
     MotionConfig,
     SafetyLimits,
@@ -79,6 +77,8 @@ from assistd.execution.primitives import (
     plan_pick,
     plan_place,
 )
+from assistd.geometry.calibration import Calibration, load_from_config
+from assistd.geometry.kinematics import inverse_kinematics
 from assistd.types import (
     Intrinsics,
     ObjectMap,

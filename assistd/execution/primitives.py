@@ -42,10 +42,10 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from assistd.arms.base import Angles, Arm, Grip, Pose
 from assistd.config import ArmConfig, SafetyConfig
 from assistd.errors import ArmError
-from assistd.execution.arm import Angles, Arm, Grip, Pose
-from assistd.execution.calibration import BoxEnvelope, PolygonEnvelope, WorkspaceFile
+from assistd.geometry.calibration import BoxEnvelope, PolygonEnvelope, WorkspaceFile
 from assistd.logs import get_logger
 
 log = get_logger("assistd.primitives")

@@ -15,12 +15,12 @@ import contextlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from assistd.arms.base import Arm, Pose
+from assistd.arms.mycobot import MyCobotSettings
 from assistd.config import Config, SimCamera
 from assistd.errors import ConfigError
-from assistd.execution.arm import Arm, Pose
-from assistd.execution.calibration import Calibration, load_calibration
-from assistd.execution.mycobot import MyCobotSettings
 from assistd.execution.primitives import SafetyLimits
+from assistd.geometry.calibration import Calibration, load_calibration
 from assistd.handeye.camera import Camera, SourceCamera
 from assistd.handeye.marker import MarkerDetector, MarkerSpec
 from assistd.handeye.poses import PosePlan, check_poses, generate_poses, load_poses
@@ -131,7 +131,7 @@ async def run_calibration(
                 f"{config.camera.scenario!r}; the true camera is {true_file}"
             )
         else:
-            from assistd.execution.bringup import connected_arm
+            from assistd.arms.factory import connected_arm
             from assistd.sources.factory import open_source
 
             arm = await stack.enter_async_context(connected_arm(config))

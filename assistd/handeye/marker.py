@@ -36,9 +36,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from assistd.arms.base import Pose
 from assistd.config import MarkerConfig
 from assistd.errors import CalibrationError
-from assistd.execution.arm import Pose
 from assistd.types import Frame, Intrinsics
 
 Matrix = npt.NDArray[np.float64]

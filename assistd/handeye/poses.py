@@ -26,11 +26,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from assistd.arms.base import Angles, Pose
 from assistd.errors import ArmError, CalibrationError, ConfigError
-from assistd.execution.arm import Angles, Pose
-from assistd.execution.calibration import BoxEnvelope, Calibration
-from assistd.execution.kinematics import inverse_kinematics
 from assistd.execution.primitives import SafetyLimits
+from assistd.geometry.calibration import BoxEnvelope, Calibration
+from assistd.geometry.kinematics import inverse_kinematics
 from assistd.handeye.marker import MarkerSpec
 from assistd.types import Intrinsics
 

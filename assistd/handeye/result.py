@@ -1,6 +1,6 @@
 """Writing a calibration result as ``camera_to_base.json`` (the validated format).
 
-The file is built through :class:`~assistd.execution.calibration.CameraToBaseFile`, so what is
+The file is built through :class:`~assistd.geometry.calibration.CameraToBaseFile`, so what is
 written is exactly what the daemon's loader accepts; it is written to a temporary file beside
 the target and renamed, so a crash never leaves half a calibration. The provenance records the
 method (solver, refinement, marker), the date, and in ``notes`` the number of poses used and
@@ -15,9 +15,9 @@ import re
 from datetime import date
 from pathlib import Path
 
+from assistd.arms.base import Pose
 from assistd.errors import ConfigError
-from assistd.execution.arm import Pose
-from assistd.execution.calibration import CameraToBaseFile, FrameNames, Provenance
+from assistd.geometry.calibration import CameraToBaseFile, FrameNames, Provenance
 from assistd.handeye.routine import CalibrationReport
 from assistd.handeye.solve import HAND_EYE_METHODS
 

@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from assistd.arms.base import Arm, Pose
 from assistd.config import HandEyeConfig
 from assistd.errors import ArmError, CalibrationError
-from assistd.execution.arm import Arm, Pose
-from assistd.execution.calibration import Calibration
 from assistd.execution.primitives import SafetyViolation
+from assistd.geometry.calibration import Calibration
 from assistd.handeye.camera import Camera
 from assistd.handeye.marker import MarkerDetector, MarkerNotFound, MarkerSpec
 from assistd.handeye.solve import (

@@ -1,7 +1,7 @@
 """The calibration in the simulator: the emulated arm carrying a rendered marker.
 
 :func:`open_sim_rig` starts the firmware emulator (driven, as on the robot, by the real
-``pymycobot.MyCobot280`` through :class:`~assistd.execution.sim_arm.SimArm`) and a
+``pymycobot.MyCobot280`` through :class:`~assistd.arms.sim.SimArm`) and a
 :class:`~assistd.sim.scene.SimScene` of the configured scenario with the person kept away
 (no gestures). A primitive source reads the emulator's current TCP every frame and draws the
 marker there as a :class:`~assistd.sim.render.TexturedQuad`, at the rig's *true* mount, which
@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from assistd.arms.mycobot import MyCobotSettings
+from assistd.arms.sim import SimArm, open_sim_arm
 from assistd.config import ArmConfig
-from assistd.execution.calibration import Calibration
-from assistd.execution.mycobot import MyCobotSettings
-from assistd.execution.sim_arm import SimArm, open_sim_arm
+from assistd.geometry.calibration import Calibration
 from assistd.handeye.marker import MarkerSpec
 from assistd.sim.render import NoiseModel, Primitive, TexturedQuad
 from assistd.sim.scenarios import get_scenario

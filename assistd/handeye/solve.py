@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.errors import CalibrationError
-from assistd.execution.kinematics import rigid_inverse as invert
+from assistd.geometry.kinematics import rigid_inverse as invert
 from assistd.handeye.marker import project, rotation_angle_deg
 from assistd.handeye.poses import DUPLICATE_DEG, DUPLICATE_MM
 from assistd.types import Intrinsics

@@ -23,12 +23,12 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from assistd.arms.base import Arm, Pose
 from assistd.config import Config
 from assistd.errors import ArmError, CalibrationError
-from assistd.execution.arm import Arm, Pose
-from assistd.execution.calibration import Calibration
-from assistd.execution.kinematics import rigid_inverse as invert
 from assistd.execution.primitives import SafetyLimits
+from assistd.geometry.calibration import Calibration
+from assistd.geometry.kinematics import rigid_inverse as invert
 from assistd.handeye.camera import Camera
 from assistd.handeye.marker import MarkerDetector, MarkerNotFound
 from assistd.logs import get_logger

@@ -21,7 +21,7 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
-from assistd.execution.calibration import Calibration
+from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 from assistd.types import Frame, Intrinsics
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from assistd.config import Config, PerceptionConfig
-from assistd.execution.calibration import Calibration
+from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 from assistd.perception.geometry import SceneGeometry, TablePlane, measure_scene
 from assistd.perception.object_map import assign_ids, build_object_map

@@ -8,7 +8,7 @@
 ``vlm_planner``  client + prompts + validation
 ``rules``        the deterministic number-block planner (``arith`` evaluates expressions)
 ``replay``       answers from a recorded session
-``event_dir``    the on-disk event directory (payload, object map, planner records)
+``payload``      the model's request: the images and the ID list of one event
 ``factory``      the planner a config names; ``replan``: ``assistd plan EVENT_DIR``
 
 Nothing is imported here, so importing a part does not load the others (httpx, cv2).

@@ -6,7 +6,7 @@ the exact reason it was rejected. ``Planner.plan`` never raises for a planning f
 timeout, a refusal, an off-contract answer all become a recorded rejection and the robot
 waits — only cancellation propagates.
 
-The payload. The perception stage (``assistd/perception/payload.py``) fills a
+The payload. The perception stage (``assistd/planning/payload.py``) fills a
 :class:`PlannerPayload`: JPEG images under fixed labels, and every object ID with its image
 anchor. The labels are:
 

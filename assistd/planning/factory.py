@@ -21,7 +21,7 @@ def open_planner(config: Config, *, ground_check: GroundCheck | None = None) -> 
     if planner.kind == "none":
         return None
     if planner.kind == "rules":
-        from assistd.execution.calibration import load_from_config
+        from assistd.geometry.calibration import load_from_config
         from assistd.planning.rules import RulesPlanner
 
         return RulesPlanner(

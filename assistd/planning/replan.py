@@ -7,10 +7,10 @@ from pathlib import Path
 
 from assistd.config import Config
 from assistd.planning.base import Mode, Planner, PlanRequest, PlanResult
-from assistd.planning.event_dir import EventDir, read_event_dir, write_plan_records
 from assistd.planning.factory import open_planner
 from assistd.planning.prompts import PromptSet
 from assistd.planning.replay import ReplayPlanner
+from assistd.session.event_dir import EventDir, read_event_dir, write_plan_records
 
 PLANNER_KINDS = ("rules", "openai", "replay")
 

@@ -1,7 +1,7 @@
 """The replay planner: answers from a recorded session, so a session re-runs without a model.
 
 Each event of a session keeps its planner's raw record (``events/<event_id>/response.json``,
-written by :func:`assistd.planning.event_dir.write_plan_records`). Replaying an event:
+written by :func:`assistd.session.event_dir.write_plan_records`). Replaying an event:
 
 * a VLM record is played back *through the VLM planner itself*: its HTTP responses (status,
   ``Retry-After``, body bytes, timeouts) are served in order by an ``httpx.MockTransport``,

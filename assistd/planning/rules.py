@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from assistd.execution.calibration import Calibration, Rect
+from assistd.geometry.calibration import Calibration, Rect
 from assistd.logs import get_logger
 from assistd.planning.arith import ExpressionError, evaluate, normalise, spell
 from assistd.planning.base import PlanRequest, PlanResult

@@ -14,7 +14,7 @@
         event.json, pre.jpg, post_marked.jpg, post.jpg, post_depth.png, objects.json,
         masks.npz, request.json, response.json, plan.json
                                    the planner's view and records: see
-                                   :mod:`assistd.planning.event_dir`
+                                   :mod:`assistd.session.event_dir`
         execution.json             the arm's steps and errors
         verify.png                 the observation verification looked at
         report.html                (written by ``assistd report`` at the session root)

@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from assistd.errors import SessionError
-from assistd.planning.event_dir import jpeg_problem
 from assistd.session import layout
+from assistd.session.event_dir import jpeg_problem
 from assistd.session.reader import SessionReader
 from assistd.types import Decision
 

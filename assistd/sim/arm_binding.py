@@ -1,9 +1,9 @@
 """The emulated arm in a running simulation: bound to the world, on its clock, in its frames.
 
 :func:`bind_arm` wires a :class:`~assistd.sim.firmware.MyCobot280Emulator` (usually a
-:class:`~assistd.execution.sim_arm.SimArm`'s) to a :class:`~assistd.sim.scene.SimScene`:
+:class:`~assistd.arms.sim.SimArm`'s) to a :class:`~assistd.sim.scene.SimScene`:
 
-* **world** — :class:`~assistd.execution.sim_arm.WorldHooks` on the scene's world, under the
+* **world** — :class:`~assistd.arms.sim.WorldHooks` on the scene's world, under the
   scene's lock: closing the gripper over a block grasps it, the block travels with the tool,
   opening drops it (with the world's placement noise), fingers and a carried block push
   neighbours. When the scene cuts to its next scenario the hooks move to the new world.
@@ -32,9 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from assistd.arms.mycobot import MyCobotSettings
+from assistd.arms.sim import SimArm, WorldHooks, open_sim_arm
 from assistd.config import ArmConfig
-from assistd.execution.mycobot import MyCobotSettings
-from assistd.execution.sim_arm import SimArm, WorldHooks, open_sim_arm
 from assistd.sim.clock import SceneClock
 from assistd.sim.firmware import ArmSnapshot, MyCobot280Emulator
 from assistd.sim.render import BGR, Box, Cylinder, Primitive, Sphere

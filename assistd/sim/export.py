@@ -25,7 +25,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from assistd.errors import RecordingError
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.logs import get_logger
 from assistd.sim.human import HumanStyle, Step
 from assistd.sim.render import NoiseModel

@@ -116,7 +116,7 @@ its root moved up 25.34 mm to the firmware's base frame; URDF joint *i* is ``rad
 (``tests/test_urdf_kinematics.py`` derives the mapping and measures the agreement). Joint angles
 for coordinates (``send_coords``, every step of a straight line, ``solve_inv_kinematics``)
 come from :func:`urdf_inverse_kinematics`, a numerical IK of that same chain (scipy least
-squares). So a wrong length, sign or zero in :mod:`assistd.execution.kinematics` (re-exported
+squares). So a wrong length, sign or zero in :mod:`assistd.geometry.kinematics` (re-exported
 here, unused by the arm) shows: the controller's plan would not be where this arm goes. The
 standard DH table of the myCobot 280 (Elephant Robotics) that the firmware uses::
 
@@ -204,18 +204,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from assistd.errors import ConfigError
-from assistd.execution.arm import JOINT_MAX_DEG, JOINT_MIN_DEG
 
 # Re-exported for the tests and tools that import them from here. The emulated arm's motion
 # uses none of the controller's FK or IK: it places and solves its arm with the URDF below
 # (urdf_flange, urdf_inverse_kinematics). What it still shares are the wire conventions
 # (pose_to_matrix / matrix_to_pose, the firmware's XYZ Euler angles) and the stick figure it
 # reports for drawing (joint_origins).
-from assistd.execution.kinematics import (
+from assistd.geometry.kinematics import (
     DH_A_MM,
     DH_ALPHA_RAD,
     DH_D_MM,
     DH_THETA_OFFSET_RAD,
+    JOINT_MAX_DEG,
+    JOINT_MIN_DEG,
     forward_kinematics,
     inverse_kinematics,
     joint_origins,

@@ -48,7 +48,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from assistd.execution.calibration import Calibration
+from assistd.geometry.calibration import Calibration
 from assistd.sim.render import NEAR_M, Box, Cylinder, Polygon, Primitive, Sphere
 from assistd.sim.world import Block, Pose2D, World
 from assistd.types import Intrinsics

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from assistd.execution.calibration import Calibration
+from assistd.geometry.calibration import Calibration
 from assistd.sim.world import Block, World
 from assistd.types import Grasp, Intrinsics, ObjectInstance, ObjectMap
 

@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from assistd.execution.calibration import D435I_COLOR_640X480, Calibration, Rect
+from assistd.geometry.calibration import D435I_COLOR_640X480, Calibration, Rect
 from assistd.sim.typefaces import BlockPrint, print_top
 from assistd.sim.world import Block, World
 from assistd.types import Frame, Intrinsics

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from assistd.errors import SourceError
-from assistd.execution.calibration import Calibration
+from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 from assistd.sim.render import NoiseModel, Primitive, Renderer, simulated_intrinsics
 from assistd.sim.world import World

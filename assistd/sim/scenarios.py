@@ -29,7 +29,7 @@ from typing import Literal
 
 import numpy as np
 
-from assistd.execution.calibration import Calibration, Rect, load_default
+from assistd.geometry.calibration import Calibration, Rect, load_default
 from assistd.sim.typefaces import BlockPrint, choose_print
 from assistd.sim.world import BLOCK_HEIGHT_M, BLOCK_SIZE_M, Pose2D, World
 

@@ -39,7 +39,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from assistd.execution.calibration import Calibration, load_default
+from assistd.fonts import typeface
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.sim.human import (
     ActionTruth,
     HandState,
@@ -55,7 +56,6 @@ from assistd.sim.human import (
 from assistd.sim.render import NoiseModel, Primitive, Renderer
 from assistd.sim.render_process import RenderProcess
 from assistd.sim.scenarios import SUITES, Scenario, get_scenario, suite
-from assistd.sim.typefaces import typeface
 from assistd.sim.world import Pose2D, World
 from assistd.types import Frame, Intrinsics
 

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.sim.render import NoiseModel, Renderer
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.world import display

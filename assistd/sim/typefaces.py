@@ -1,7 +1,6 @@
-"""The typefaces the simulator prints block tops in, and the printing of one top.
+"""How the simulator prints block tops: a scenario's print, and the drawing of one top.
 
-The faces are real TrueType/OpenType fonts, cut down to the symbols blocks carry
-(``assistd/data/fonts``, made by ``tools/subset_fonts.py``; ``faces.json`` lists them). Each
+The faces are real TrueType/OpenType fonts (:mod:`assistd.fonts`, the shipped catalogue). Each
 scenario prints all its blocks in one :class:`BlockPrint`: a face from the :func:`rotation`,
 a glyph height and the forms of ×, ÷ and − (:func:`choose_print`, seeded). The symbol reader
 is trained on other families, so these are held out from it.
@@ -16,7 +15,6 @@ when a top is first drawn (extra ``sim``).
 from __future__ import annotations
 
 import functools
-import json
 import random
 import statistics
 from dataclasses import dataclass
@@ -28,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.errors import ConfigError
-from assistd.package_data import data_dir
+from assistd.fonts import Typeface, rotation, typeface
 
 if TYPE_CHECKING:
     from PIL import ImageFont
@@ -56,65 +54,6 @@ _UNDERLINE_GAP = 0.10
 """Gap between a 6 or 9 and its underline, in digit heights."""
 _UNDERLINE_WIDTH = 0.7
 """Underline length, in the digit's ink width."""
-
-
-# --- faces ----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class Typeface:
-    """One font file of ``assistd/data/fonts``."""
-
-    family: str
-    style: str
-    path: Path
-    characters: str
-    """The glyphs the (subsetted) file holds."""
-    rotation: bool = True
-    """In the simulator's seeded rotation (:func:`choose_print`)."""
-
-    @property
-    def name(self) -> str:
-        """``"Liberation Serif Bold"``: family and style."""
-        return f"{self.family} {self.style}"
-
-    def has(self, char: str) -> bool:
-        return char in self.characters
-
-
-@functools.cache
-def typefaces() -> tuple[Typeface, ...]:
-    """Every face in ``faces.json``, in its order."""
-    folder = data_dir("fonts")
-    entries = json.loads((folder / "faces.json").read_text(encoding="utf-8"))
-    return tuple(
-        Typeface(
-            family=e["family"],
-            style=e["style"],
-            path=folder / e["file"],
-            characters=e["characters"],
-            rotation=bool(e["rotation"]),
-        )
-        for e in entries
-    )
-
-
-def rotation() -> tuple[Typeface, ...]:
-    """The faces the simulator chooses from."""
-    return tuple(f for f in typefaces() if f.rotation)
-
-
-def names() -> tuple[str, ...]:
-    """The known face names."""
-    return tuple(f.name for f in typefaces())
-
-
-def typeface(name: str) -> Typeface:
-    """The face called ``name`` (``"DkgHandwriting Regular"``); ValueError naming the known."""
-    for face in typefaces():
-        if face.name == name:
-            return face
-    raise ValueError(f"unknown typeface {name!r}; known: {', '.join(names())}")
 
 
 # --- a scenario's print ---------------------------------------------------------------------

@@ -11,7 +11,7 @@ back.
 Yaw. A block's ``yaw`` is the direction, about +z from base +x, in which its printed symbol
 *reads* (the glyph's left→right). The glyph's up is that direction turned +90°. A symbol is
 upright in the camera image when its yaw points image-right (see
-:meth:`~assistd.execution.calibration.Calibration.image_axes_on_table`).
+:meth:`~assistd.geometry.calibration.Calibration.image_axes_on_table`).
 
 Print. How the symbols are printed (face, size, the forms of × ÷ −) is the world's
 :attr:`World.block_print`, one for all its blocks: a scenario's is chosen from the scenario's
@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from assistd.execution.calibration import Calibration, Rect
+from assistd.geometry.calibration import Calibration, Rect
 from assistd.sim.typefaces import BlockPrint
 
 FloatArray = npt.NDArray[np.float64]

@@ -19,7 +19,7 @@ def open_source(config: Config) -> FrameSource:
             ) from exc
         return RealSenseSource(camera)
     if isinstance(camera, SimCamera):
-        from assistd.execution.calibration import load_calibration
+        from assistd.geometry.calibration import load_calibration
         from assistd.sources.sim import SimSource
 
         # The simulator renders at the calibrated camera pose: the same files the robot uses.

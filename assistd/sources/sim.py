@@ -27,7 +27,7 @@ from dataclasses import replace
 
 from assistd.config import SimCamera
 from assistd.errors import ConfigError, EndOfStream, SourceError
-from assistd.execution.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.logs import get_logger
 from assistd.sim.human import HumanStyle
 from assistd.sim.render_process import RenderProcess

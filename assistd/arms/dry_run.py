@@ -10,8 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from assistd.errors import ArmError
-from assistd.execution.arm import (
+from assistd.arms.base import (
     OBSERVATION_ANGLES,
     Angles,
     ArmStatus,
@@ -19,6 +18,7 @@ from assistd.execution.arm import (
     Pose,
     gripper_value,
 )
+from assistd.errors import ArmError
 from assistd.logs import get_logger
 
 log = get_logger("assistd.arm")

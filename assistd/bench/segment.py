@@ -1,6 +1,6 @@
 """``assistd bench segment``: parsing speed and accuracy on the seeded simulator scenes.
 
-The scenes are :func:`~assistd.perception.evaluation.scene_set` (66 frames at 640×480: the
+The scenes are :func:`~assistd.bench.parse_scenes.scene_set` (66 frames at 640×480: the
 ``sim40`` final states, touching rows, rotated blocks, clutter of 12–15 blocks, depth
 dropouts, occluded glyphs). Rendering is not timed. Each frame is segmented ``repeat``
 times and its fastest run counts — the machine's other load only ever adds time — then
@@ -18,15 +18,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from assistd.config import Config, PerceptionConfig
-from assistd.execution.calibration import load_default
-from assistd.perception.evaluation import (
+from assistd.bench.parse_scenes import (
     block_labels,
     match_masks,
     scene_set,
     score_map,
     summarise,
 )
+from assistd.config import Config, PerceptionConfig
+from assistd.geometry.calibration import load_default
 from assistd.perception.parser import Parser
 
 
@@ -144,7 +144,7 @@ def compare_pre_marks(seed: int = 0, events: int | None = None) -> dict[str, Any
     about) would get one — none can, as they are no longer where they were.
     """
     from assistd.perception.marks import draw_marks
-    from assistd.perception.payload import encode_jpeg, matched_marks
+    from assistd.planning.payload import encode_jpeg, matched_marks
     from assistd.sim.render import Renderer
     from assistd.sim.scenarios import suite
 

@@ -50,10 +50,10 @@ from typing import Any
 
 import numpy as np
 
+from assistd.arms.base import Angles, Arm, ArmStatus, Grip, Pose
 from assistd.config import ArmConfig, CalibrationConfig, Config, PlannerConfig, SimCamera
 from assistd.controller import ActResult, Actuator
-from assistd.execution.arm import Angles, Arm, ArmStatus, Grip, Pose
-from assistd.execution.calibration import DEFAULT_DIR
+from assistd.geometry.calibration import DEFAULT_DIR
 from assistd.pipeline import FrameStats, Pipeline, Trigger, build_pipeline, open_trigger
 from assistd.planning.base import (
     Mode,

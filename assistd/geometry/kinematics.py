@@ -26,7 +26,26 @@ from typing import Final, TypeAlias
 import numpy as np
 from numpy.typing import NDArray
 
-from assistd.execution.arm import JOINT_MAX_DEG, JOINT_MIN_DEG
+JOINT_MIN_DEG: tuple[float, float, float, float, float, float] = (
+    -168.0,
+    -140.0,
+    -150.0,
+    -150.0,
+    -155.0,
+    -180.0,
+)
+JOINT_MAX_DEG: tuple[float, float, float, float, float, float] = (
+    168.0,
+    140.0,
+    150.0,
+    150.0,
+    160.0,
+    180.0,
+)
+"""The myCobot 280's joint limits (pymycobot's ``robot_info``; the firmware enforces them).
+
+From pymycobot 4.0.7, ``pymycobot/robot_info.py``: ``RobotLimit.robot_limit["MyCobot280"]``
+``angles_min`` / ``angles_max`` (the table its own ``send_angles`` checks against)."""
 
 __all__ = [
     "DH_ALPHA_RAD",

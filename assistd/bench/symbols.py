@@ -20,14 +20,15 @@ from typing import Any
 import cv2
 import numpy as np
 
+from assistd.bench.parse_scenes import rotated_blocks
 from assistd.config import Config
-from assistd.execution.calibration import Calibration, load_default
-from assistd.perception.evaluation import rotated_blocks
+from assistd.fonts import rotation
+from assistd.geometry.calibration import Calibration, load_default
 from assistd.perception.parser import Parser
 from assistd.perception.symbols import rectify_top
 from assistd.sim.render import Renderer
 from assistd.sim.scenarios import suite
-from assistd.sim.typefaces import choose_print, rotation
+from assistd.sim.typefaces import choose_print
 from assistd.sim.world import Block, World
 
 _MATCH_M = 0.012

@@ -12,17 +12,14 @@ the pick point first, so a simulated bring-up exercises a real grasp.
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Literal
 
+from assistd.arms.base import Arm, ArmStatus, Grip
+from assistd.arms.dry_run import DryRunArm
+from assistd.arms.factory import connected_arm
 from assistd.config import Config
-from assistd.execution.arm import Arm, ArmStatus, Grip
-from assistd.execution.calibration import load_from_config
-from assistd.execution.dry_run import DryRunArm
-from assistd.execution.mycobot import MyCobotArm, MyCobotSettings
 from assistd.execution.primitives import (
     MotionConfig,
     PrimitiveResult,
@@ -30,6 +27,7 @@ from assistd.execution.primitives import (
     SafetyLimits,
     SafetyViolation,
 )
+from assistd.geometry.calibration import load_from_config
 
 
 def parse_xy(text: str) -> tuple[float, float]:
@@ -46,63 +44,10 @@ def parse_xy(text: str) -> tuple[float, float]:
     return x, y
 
 
-def open_arm(
-    config: Config,
-    *,
-    port: str | None = None,
-    baud: int | None = None,
-    settings: MyCobotSettings | None = None,
-    sim_blocks_mm: tuple[tuple[float, float], ...] = (),
-) -> Arm:
-    """The configured arm, not yet connected (``pipeline.open_arm`` should call this)."""
-    arm_config = config.arm
-    if arm_config.kind == "none":
-        return DryRunArm()
-    if arm_config.kind == "mycobot":
-        return MyCobotArm.from_config(arm_config, settings, port=port, baud=baud)
-    # The simulator is imported only when asked for: a robot install need not carry it.
-    from assistd.execution.sim_arm import WorldHooks, open_sim_arm
-    from assistd.sim.world import Pose2D, World
-
-    workspace = load_from_config(config.calibration).workspace
-    regions = {"work_area": workspace.regions.work_area}
-    regions["candidate_tray"] = workspace.regions.candidate_tray
-    world = World(table_z=workspace.table_z, regions=regions)
-    for i, (x, y) in enumerate(sim_blocks_mm):
-        world.add_block(str(i % 10), Pose2D(x / 1000.0, y / 1000.0))
-    return open_sim_arm(arm_config, settings=settings, hooks=WorldHooks(world))
-
-
 def safety_limits(config: Config) -> SafetyLimits:
     """The envelope and table height of the calibration, with the ``[safety]`` limits."""
     workspace = load_from_config(config.calibration).workspace
     return SafetyLimits.from_workspace(workspace, config.safety)
-
-
-@contextlib.asynccontextmanager
-async def connected_arm(
-    config: Config,
-    arm: Arm | None = None,
-    *,
-    port: str | None = None,
-    baud: int | None = None,
-    sim_blocks_mm: tuple[tuple[float, float], ...] = (),
-) -> AsyncIterator[Arm]:
-    """Connect the configured arm (or use ``arm``); stop it if interrupted, then close it."""
-    if arm is not None:
-        yield arm
-        return
-    owned = open_arm(config, port=port, baud=baud, sim_blocks_mm=sim_blocks_mm)
-    try:
-        await owned.connect()
-        yield owned
-    except BaseException:
-        # Ctrl-C or a failure mid-motion: the arm must not keep going on its own.
-        with contextlib.suppress(Exception):
-            await owned.stop()
-        raise
-    finally:
-        await owned.close()
 
 
 async def arm_status(

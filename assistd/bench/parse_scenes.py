@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from assistd.execution.calibration import Calibration
+from assistd.geometry.calibration import Calibration
 from assistd.sim.render import Box, NoiseModel, Renderer
 from assistd.sim.scenarios import suite
 from assistd.sim.world import SYMBOLS, Block, Pose2D, World

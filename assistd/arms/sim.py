@@ -20,8 +20,8 @@ from contextlib import AbstractContextManager
 from dataclasses import replace
 from typing import Any
 
+from assistd.arms.mycobot import MyCobotArm, MyCobotSettings
 from assistd.config import ArmConfig
-from assistd.execution.mycobot import MyCobotArm, MyCobotSettings
 from assistd.sim.firmware import (
     ArmSnapshot,
     ArmWorldHooks,

@@ -28,7 +28,7 @@ What pymycobot 4.0.7 does, and what this class does about it:
 
 Any failure of a command is followed by a best-effort ``stop`` (the arm may be moving), so a
 serial error never leaves the arm running. The firmware reports the flange; the configured tool
-offset turns it into the TCP the :class:`~assistd.execution.arm.Arm` protocol speaks.
+offset turns it into the TCP the :class:`~assistd.arms.base.Arm` protocol speaks.
 """
 
 from __future__ import annotations
@@ -51,15 +51,11 @@ import numpy as np
 import serial
 from pydantic import BaseModel, ConfigDict, Field
 
-from assistd.config import ArmConfig
-from assistd.errors import ArmError
-from assistd.execution.arm import (
+from assistd.arms.base import (
     FLANGE_MAX,
     FLANGE_MIN,
     GRIPPER_MAX,
     GRIPPER_MIN,
-    JOINT_MAX_DEG,
-    JOINT_MIN_DEG,
     OBSERVATION_ANGLES,
     Angles,
     ArmStatus,
@@ -68,6 +64,9 @@ from assistd.execution.arm import (
     gripper_value,
     wrap_deg,
 )
+from assistd.config import ArmConfig
+from assistd.errors import ArmError
+from assistd.geometry.kinematics import JOINT_MAX_DEG, JOINT_MIN_DEG
 from assistd.logs import get_logger
 
 log = get_logger("assistd.arm")
@@ -340,7 +339,7 @@ def _honour_reply_timeout(mc: Any, reply_timeout_s: float, byte_timeout_s: float
 
 
 class MyCobotArm:
-    """The :class:`~assistd.execution.arm.Arm` protocol over pymycobot's ``MyCobot280``."""
+    """The :class:`~assistd.arms.base.Arm` protocol over pymycobot's ``MyCobot280``."""
 
     def __init__(
         self,

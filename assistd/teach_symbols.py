@@ -31,7 +31,7 @@ import numpy.typing as npt
 
 from assistd.config import Config
 from assistd.errors import ConfigError, EndOfStream, SourceError, StorageError
-from assistd.execution.calibration import Calibration
+from assistd.geometry.calibration import Calibration
 from assistd.perception.object_measure import MeasuredObject
 from assistd.perception.symbols import (
     FILE_NAMES,
@@ -408,7 +408,7 @@ def teach_symbols(
     """Capture, show, label, store, read again. True when every labelled block reads as
     labelled with the taught faces. Bad input raises ConfigError; the camera, SourceError;
     a write, StorageError."""
-    from assistd.execution.calibration import load_from_config
+    from assistd.geometry.calibration import load_from_config
     from assistd.perception.parser import Parser, symbol_templates_dir
     from assistd.storage import write_image
 

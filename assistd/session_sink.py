@@ -1,6 +1,6 @@
 """Writes each decision's files into the session: the event directory and ``decisions.jsonl``.
 
-The event directory's format is :mod:`assistd.planning.event_dir` (what ``assistd plan``
+The event directory's format is :mod:`assistd.session.event_dir` (what ``assistd plan``
 re-plans); this adds the robot phase (``execution.json``, ``verify.png``). Every write runs in
 a worker thread; the decision line is fsynced before the controller moves on.
 """
@@ -12,8 +12,8 @@ import asyncio
 from assistd.controller import ActResult
 from assistd.logs import get_logger
 from assistd.planning.base import PlannerPayload, PlanResult
-from assistd.planning.event_dir import write_event_dir, write_plan_records
 from assistd.session import layout
+from assistd.session.event_dir import write_event_dir, write_plan_records
 from assistd.session.recorder import SessionRecorder
 from assistd.storage import check_free, recording, write_image, write_json
 from assistd.types import Decision, Event

@@ -1,7 +1,7 @@
 """The Arm protocol the controller commands, and the small value types it speaks.
 
-Implementations, one per file: :mod:`assistd.execution.mycobot` (pymycobot, used by both
-``arm.kind = "mycobot"`` and ``"sim"``) and :mod:`assistd.execution.dry_run` (``"none"``).
+Implementations, one per file: :mod:`assistd.arms.mycobot` (pymycobot, used by both
+``arm.kind = "mycobot"`` and ``"sim"``) and :mod:`assistd.arms.dry_run` (``"none"``).
 
 Conventions
 -----------
@@ -46,12 +46,6 @@ the table, and keeps clear of the camera stand behind the base; joint-space move
 and poses 60–100 mm above the work area never dip below their start height. On the real robot
 re-check it against the real camera placement (``MyCobotSettings.home_angles``)."""
 
-JOINT_MIN_DEG: Angles = (-168.0, -140.0, -150.0, -150.0, -155.0, -180.0)
-JOINT_MAX_DEG: Angles = (168.0, 140.0, 150.0, 150.0, 160.0, 180.0)
-"""The myCobot 280's joint limits (pymycobot's ``robot_info``; the firmware enforces them).
-
-From pymycobot 4.0.7, ``pymycobot/robot_info.py``: ``RobotLimit.robot_limit["MyCobot280"]``
-``angles_min`` / ``angles_max`` (the table its own ``send_angles`` checks against)."""
 FLANGE_MIN: tuple[float, float, float, float, float, float] = (
     -281.45,
     -281.45,
