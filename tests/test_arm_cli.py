@@ -13,7 +13,8 @@ import pytest
 from typer.testing import CliRunner
 
 from assistd.arms.sim import WorldHooks
-from assistd.cli import _print_decision, app
+from assistd.cli import app
+from assistd.cli.run import _print_decision
 from assistd.geometry.calibration import load_default
 from assistd.sim.firmware import Cmd, MyCobot280Emulator
 from assistd.sim.world import Pose2D, World

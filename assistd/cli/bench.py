@@ -1,0 +1,316 @@
+"""``assistd bench``: speed benchmarks on simulated footage (:mod:`assistd.bench`).
+
+Each command runs one bench and prints its figures as JSON (--json) or as the text of its
+``format_*`` function here, which tests can call on a result of their own."""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from assistd.cli.common import _fail, _setup_logging
+from assistd.errors import AssistdError, ConfigError
+
+bench_app = typer.Typer(help="Speed benchmarks on simulated footage, one core.")
+JsonOption = Annotated[bool, typer.Option("--json", help="Print the figures as one JSON object.")]
+
+
+def _show(result: dict[str, Any], json_out: bool, text: Callable[[dict[str, Any]], str]) -> None:
+    typer.echo(json.dumps(result) if json_out else text(result))
+
+
+def format_monitor(result: dict[str, Any]) -> str:
+    """`bench monitor`: the event monitor against full-resolution Farneback."""
+    return (
+        f"monitor:   {result['monitor_fps']:8.1f} frames/s "
+        f"({result['monitor_ms_per_frame']} ms/frame), {result['monitor_events']} events\n"
+        f"farneback: {result['farneback_fps']:8.1f} frames/s "
+        f"({result['farneback_ms_per_frame']} ms/frame), {result['farneback_events']} events\n"
+        f"speed-up {result['speedup']}x over {result['frames']} frames of "
+        f"{result['resolution']}; same events: {result['same_events']}"
+    )
+
+
+def format_sim(result: dict[str, Any]) -> str:
+    """`bench sim`: the simulator's rendering speed."""
+    return (
+        f"sim: {result['sim_fps']} frames/s at {result['resolution']} "
+        f"({result['ms_per_frame']} ms/frame, {result['real_time_factor_at_30fps']}x real time)"
+    )
+
+
+def format_segment(r: dict[str, Any]) -> str:
+    """`bench segment`: parse time, instance recall/precision, grasp error, symbols."""
+    return (
+        f"{r['backend']}: segment {r['segment_ms_mean']} ms/frame (p95 {r['segment_ms_p95']}, "
+        f"max {r['segment_ms_max']}), whole parse {r['parse_ms_mean']} ms/frame, "
+        f"{r['frames']} frames of {r['resolution']}, one core\n"
+        f"instances: recall {r['recall']}, precision {r['precision']} over {r['blocks']} "
+        f"blocks, mean IoU {r['mean_iou']}\n"
+        f"grasp point error: mean {r['grasp_error_mm_mean']} mm, p95 {r['grasp_error_mm_p95']} "
+        f"mm, max {r['grasp_error_mm_max']} mm (base frame)\n"
+        f"symbols: {r['symbol_accuracy']} correct on {r['symbols_legible']} legible "
+        f"({r['symbols_misread']} misread, the rest abstained); "
+        f"{r['occluded_abstained']}/{r['symbols_occluded']} occluded abstained, "
+        f"{r['occluded_misread']} misread"
+    )
+
+
+def format_symbols(r: dict[str, Any]) -> str:
+    """`bench symbols`: a table of faces, then the time per block and the misreads."""
+    width = max(len(name) for name in r["faces"])
+    lines = [f"{'face'.ljust(width)}  blocks   read  misread  abstained"]
+    for name, c in [*r["faces"].items(), ("all", r["all"])]:
+        lines.append(
+            f"{name.ljust(width)}  {c['blocks']:6d}  {c['read_share']:6.1%}  "
+            f"{c['misread_share']:6.2%}  {c['abstained']:9d}"
+        )
+    lines.append(
+        f"per block (rectified crop to answer, one core): median {r['ms_per_block_median']} ms, "
+        f"p95 {r['ms_per_block_p95']} ms; distances {r['distances_m']} m"
+    )
+    lines += [f"misread: {what} ×{n}" for what, n in sorted(r["misreads"].items())]
+    return "\n".join(lines)
+
+
+def format_execution(result: dict[str, Any]) -> str:
+    """`bench execution`: one line per physics condition and retry budget."""
+    lines = [
+        f"{result['scenarios']} scenarios × {len(result['seeds'])} seeds, "
+        f"clock ×{result['clock_rate']:g}"
+    ]
+    for condition in result["conditions"]:
+        for key, figures in condition.items():
+            if key.startswith("retries_"):
+                lines.append(
+                    f"{condition['physics']}, {key.replace('_', ' ')}: "
+                    f"{figures['verified']}/{figures['executed']} verified "
+                    f"({figures['success_rate']}), refused by grounding "
+                    f"{figures['refused_by_grounding']}, failures {figures['failures']}"
+                )
+    return "\n".join(lines)
+
+
+def format_pipeline(r: dict[str, Any]) -> str:
+    """`bench pipeline`: overhead to the arm, loop lag, payload and planner calls."""
+    o, st, lag, busy = (
+        r["local_overhead_ms"],
+        r["overhead_stages_ms"],
+        r["loop_lag"],
+        r["loop_lag_deciding"],
+    )
+    statuses = ", ".join(f"{k} {v}" for k, v in r["by_status"].items())
+    lines = [
+        f"{r['decisions']} decisions ({statuses}) in {r['wall_s']} s wall, "
+        f"{r['simulated_s']} s simulated, {r['fps']} frames/s, {r['frames_dropped']} dropped; "
+        f"stopped: {r['stop_reason']}\n"
+        f"local overhead, event → first arm command: p50 {o['p50']} ms, max {o['max']} ms "
+        f"over {o['n']} decisions that moved the arm (target ≤ 100 ms)\n"
+        "  stages p50: " + ", ".join(f"{name} {fig['p50']}" for name, fig in st.items()) + " ms\n"
+        f"event → decision without the arm: p50 {r['decision_without_arm_ms']['p50']} ms, "
+        f"max {r['decision_without_arm_ms']['max']} ms; planner p50 "
+        f"{r['planner_latency_ms']['p50']} ms\n"
+        f"event-loop lag: p50 {lag['p50_ms']} ms, p99 {lag['p99_ms']} ms, max {lag['max_ms']} ms; "
+        f"while deciding p50 {busy['p50_ms']}, p99 {busy['p99_ms']} ms (target p99 ≤ 20 ms)\n"
+        f"payload per decision: p50 {r['payload_bytes']['p50']:.0f} B, max "
+        f"{r['payload_bytes']['max']:.0f} B (event directory p50 "
+        f"{r['event_dir_bytes']['p50']:.0f} B)\n"
+        f"planner calls per decision: {r['planner_calls_per_decision']}, exactly one each: "
+        f"{r['one_planner_call_per_decision']}"
+    ]
+    points = r.get("calls_per_decision_point")
+    if points:
+        for mode in ("proposed", "always_on"):
+            m = points[mode]
+            lines.append(
+                f"{points['suite']} decision points, {mode}: planner calls mean "
+                f"{m['calls']['mean']}, max {m['calls']['max']} over {m['trials']} trials; "
+                f"payload mean {m['payload_bytes']['mean']:.0f} B per decision point"
+            )
+    return "\n".join(lines)
+
+
+def format_soak(r: dict[str, Any]) -> str:
+    """`bench soak`: memory, loop lag, dropped frames and tasks over the long run."""
+    rss, lag = r["rss"], r["loop_lag"]
+    statuses = ", ".join(f"{k} {v}" for k, v in r["by_status"].items())
+    return (
+        f"{r['simulated_min']} simulated min in {r['wall_min']} wall min "
+        f"({r['real_time_factor']}x real time); stopped: {r['stop_reason']}\n"
+        f"{r['decisions']} decisions ({statuses}), {r['frames']} frames, "
+        f"{r['frames_dropped']} dropped\n"
+        f"resident memory: {rss.get('first_frame_mb')} MB at the first frame, "
+        f"{rss.get('warm_mb')} MB warm ({rss.get('warm_at_sim_min')} sim min), "
+        f"{rss.get('end_mb')} MB at the end, max {rss.get('max_mb')} MB: growth "
+        f"{rss.get('growth_mb')} MB since warm, trend {rss.get('trend_mb_per_30_sim_min')} MB "
+        f"per 30 sim min (target ≤ 20 MB)\n"
+        f"event-loop lag: p50 {lag['p50_ms']} ms, p99 {lag['p99_ms']} ms, max {lag['max_ms']} ms\n"
+        f"tasks alive: {r['tasks_alive_before']} before, {r['tasks_alive_after']} after; "
+        f"threads: {r['threads_before'] or 'none'} before, {r['threads_after'] or 'none'} after"
+    )
+
+
+@bench_app.command("monitor")
+def bench_monitor_cmd(
+    json_out: JsonOption = False,
+    frames: Annotated[int | None, typer.Option(help="Limit the footage to N frames.")] = None,
+) -> None:
+    """The event monitor (640×480 RGB-D in, decisions out) against full-resolution Farneback."""
+    from assistd.bench.monitor import bench_monitor
+
+    _setup_logging(level="warning")  # the monitor's per-event lines would drown the figures
+    _show(bench_monitor(max_frames=frames), json_out, format_monitor)
+
+
+@bench_app.command("sim")
+def bench_sim_cmd(json_out: JsonOption = False) -> None:
+    """Simulator rendering speed at 640×480 with the person in view."""
+    from assistd.bench.monitor import bench_sim
+
+    _setup_logging(level="warning")
+    _show(bench_sim(), json_out, format_sim)
+
+
+class SegmentBackend(str, enum.Enum):
+    depth = "depth"
+    fastsam = "fastsam"
+
+
+@bench_app.command("segment")
+def bench_segment_cmd(
+    json_out: JsonOption = False,
+    backend: Annotated[
+        SegmentBackend, typer.Option(help="Segmenter to time.")
+    ] = SegmentBackend.depth,
+    weights: Annotated[
+        Path | None, typer.Option(help="FastSAM weights file (the fastsam backend).")
+    ] = None,
+    device: Annotated[str, typer.Option(help="cpu, cuda or cuda:N (the fastsam backend).")] = "cpu",
+    frames: Annotated[int | None, typer.Option(help="Only the first N scenes.", min=1)] = None,
+) -> None:
+    """Parsing of 640×480 simulator scenes: ms per frame, recall/precision, grasp error."""
+    from assistd.bench.segment import bench_segment
+
+    _setup_logging(level="warning")
+    try:
+        r = bench_segment(backend.value, weights=weights, device=device, frames=frames)
+    except AssistdError as exc:
+        _fail(exc)
+    _show(r, json_out, format_segment)
+
+
+@bench_app.command("symbols")
+def bench_symbols_cmd(
+    json_out: JsonOption = False,
+    scenes: Annotated[
+        int, typer.Option(help="Scenes per face and distance (half upright, half turned).", min=1)
+    ] = 4,
+    face: Annotated[
+        list[str] | None, typer.Option("--face", help="Only this face (repeatable).")
+    ] = None,
+) -> None:
+    """The default symbol reader on blocks printed in held-out fonts, at 0.5–0.7 m."""
+    from assistd.bench.symbols import bench_symbols
+
+    _setup_logging(level="warning")
+    try:
+        r = bench_symbols(faces=face, scenes=scenes)
+    except ValueError as exc:
+        _fail(ConfigError(str(exc)))
+    _show(r, json_out, format_symbols)
+
+
+@bench_app.command("execution")
+def bench_execution_cmd(
+    json_out: JsonOption = False,
+    seeds: Annotated[int, typer.Option(help="Seeds per scenario.", min=1)] = 1,
+    limit: Annotated[int | None, typer.Option(help="Only the first N scenarios.", min=1)] = None,
+) -> None:
+    """Robot-phase success rate in the simulator, without and with retries."""
+    from assistd.bench.execution import bench_execution
+
+    _setup_logging(level="error")
+    result = asyncio.run(bench_execution(seeds=tuple(range(seeds)), limit=limit))
+    _show(result, json_out, format_execution)
+
+
+@bench_app.command("pipeline")
+def bench_pipeline_cmd(
+    json_out: JsonOption = False,
+    events: Annotated[int, typer.Option(help="Decisions to run the loop for.", min=1)] = 8,
+    speed: Annotated[
+        float, typer.Option(help="Simulated seconds per wall second (1: 30 FPS real time).")
+    ] = 1.0,
+    scenario: Annotated[str, typer.Option(help="Scenario or suite the person starts with.")] = (
+        "sim40"
+    ),
+    seed: Annotated[int, typer.Option(help="Simulation seed.")] = 0,
+    suite: Annotated[
+        str, typer.Option(help="Suite whose decision points compare proposed and always-on.")
+    ] = "demo",
+    trials: Annotated[
+        int | None, typer.Option(help="Only the suite's first N scenarios (0: skip).", min=0)
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Keep the session and trials here (default: a temp dir).")
+    ] = None,
+) -> None:
+    """The closed loop, zero-latency planner: overhead to the arm, loop lag, payload, calls."""
+    from assistd.bench.pipeline import bench_pipeline
+
+    _setup_logging(level="error")
+    r = asyncio.run(
+        bench_pipeline(
+            events=events,
+            speed=speed,
+            scenario=scenario,
+            seed=seed,
+            suite=suite,
+            trials=trials,
+            out=out,
+        )
+    )
+    _show(r, json_out, format_pipeline)
+
+
+@bench_app.command("soak")
+def bench_soak_cmd(
+    json_out: JsonOption = False,
+    minutes: Annotated[
+        float, typer.Option(help="Simulated minutes to run the loop for.", min=0.1)
+    ] = 30.0,
+    speed: Annotated[
+        float, typer.Option(help="Simulated seconds per wall second asked of the camera.")
+    ] = 20.0,
+    scenario: Annotated[str, typer.Option(help="Scenario or suite the person starts with.")] = (
+        "sim40"
+    ),
+    seed: Annotated[int, typer.Option(help="Simulation seed.")] = 0,
+    wall_limit: Annotated[
+        float | None, typer.Option(help="Stop after this many wall-clock minutes anyway.")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Keep the session here (default: a temp dir).")
+    ] = None,
+) -> None:
+    """The daemon on accelerated simulated time: memory, loop lag, dropped frames, tasks."""
+    from assistd.bench.pipeline import bench_soak
+
+    _setup_logging(level="error")
+    r = asyncio.run(
+        bench_soak(
+            minutes=minutes,
+            speed=speed,
+            scenario=scenario,
+            seed=seed,
+            wall_limit_s=None if wall_limit is None else 60.0 * wall_limit,
+            out=out,
+        )
+    )
+    _show(r, json_out, format_soak)

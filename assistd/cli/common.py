@@ -1,0 +1,76 @@
+"""What the command modules share: config loading, the one-line error exit, logging set-up,
+the model key check and the options several commands take."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, NoReturn
+
+import typer
+
+from assistd.config import Config, load_config, resolve_api_key
+from assistd.errors import AssistdError, ConfigError, RecordingError, SessionError
+from assistd.logs import configure_logging, register_secret
+
+_log_override: list[str] = []
+"""The level -v / --log-level asked for (at most one entry): it wins over every default."""
+
+
+ConfigOption = Annotated[
+    Path,
+    typer.Option("--config", "-c", help="TOML config file (see configs/).", show_default=False),
+]
+SessionDirOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--session-dir",
+        help="Write the session here instead of <session.data_dir>/sessions/<id>.",
+    ),
+]
+
+
+RerunOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--rerun",
+        help="Log snapshots, ρ(t), object maps, targets and decisions to a Rerun .rrd file "
+        "(needs the viz extra).",
+    ),
+]
+
+
+def _is_bad_input(exc: BaseException | None) -> bool:
+    return isinstance(exc, ConfigError | RecordingError | SessionError)
+
+
+def _fail(exc: AssistdError) -> NoReturn:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2 if _is_bad_input(exc) else 1)
+
+
+def _load(path: Path) -> Config:
+    try:
+        return load_config(path)
+    except AssistdError as exc:
+        _fail(exc)
+
+
+def _check_key(config: Config) -> None:
+    """Resolve the model key when ``config`` plans with the model: exit 2 with one line naming
+    what is wrong, else register it for scrubbing. Nothing that does not plan needs it."""
+    if config.planner.kind != "openai":
+        return
+    try:
+        key = resolve_api_key(config.planner)
+    except ConfigError as exc:
+        _fail(exc)
+    if key is not None:
+        register_secret(key.get_secret_value())
+
+
+def _setup_logging(config: Config | None = None, level: str | None = None) -> None:
+    """Logging as the config's ``[logging]`` says, at ``level`` when a command wants its own
+    default; -v / --log-level win over both."""
+    default = level or (config.logging.level if config is not None else "info")
+    fmt = config.logging.format if config is not None else "console"
+    configure_logging(_log_override[0] if _log_override else default, fmt)
