@@ -231,7 +231,7 @@ class PerceptionConfig(Section):
     min_object_mm: float = Field(default=12.0, gt=0)
     """Side of the smallest object: a piece with less than half that square's area (at the far
     end of the table) is noise. (A side face cut off its block is told by where it stands, not
-    by its size: perception/slivers.py.)"""
+    by its size: perception/side_faces.py.)"""
     fastsam_conf: float = Field(default=0.4, gt=0, lt=1)
     fastsam_iou: float = Field(default=0.9, gt=0, le=1)
     fastsam_imgsz: int = Field(default=640, ge=32, le=2048)

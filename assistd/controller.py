@@ -13,7 +13,7 @@ also waits for the next event: a person who starts (and finishes) a new interact
 pending plan stale, it is dropped — recorded as such, never executed — and the new event is
 planned instead. A plan that does come back is re-checked against a fresh observation just
 before the arm moves: if any object the plan names has moved or gone
-(:mod:`assistd.perception.still_there`), or a person is in the middle of an interaction, it is
+(:mod:`assistd.perception.premotion_check`), or a person is in the middle of an interaction, it is
 stale too.
 
 Every snapshot gets exactly one final :class:`~assistd.types.Decision` in ``decisions.jsonl``
@@ -36,8 +36,8 @@ from typing import Any, Protocol
 from assistd.channels import Channel
 from assistd.errors import AssistdError, ChannelClosed
 from assistd.logs import get_logger
-from assistd.perception.lookahead import Lookahead
-from assistd.perception.still_there import moved_since
+from assistd.perception.early_parse import Lookahead
+from assistd.perception.premotion_check import moved_since
 from assistd.planning.base import Mode, Planner, PlannerPayload, PlanRequest, PlanResult
 from assistd.types import (
     Decision,
@@ -324,7 +324,7 @@ class Controller:
     # --- the steps ----------------------------------------------------------------------
 
     def prefetch(self, frame: Frame) -> None:
-        """Start parsing the monitor's I⁺ candidate (see :mod:`assistd.perception.lookahead`);
+        """Start parsing the monitor's I⁺ candidate (see :mod:`assistd.perception.early_parse`);
         not while a decision is in hand, whose outcome may change the previous map."""
         if self._undecided is None:
             self.lookahead.prefetch(frame, self.previous_map)

@@ -31,8 +31,8 @@ from assistd.events.human_watch import HumanWatch
 from assistd.events.monitor import EventMonitor
 from assistd.events.records import EventLog, event_record
 from assistd.events.roi import workspace_roi
-from assistd.frame_tap import FrameTap
-from assistd.geometry.calibration import Calibration, load_calibration, load_from_config
+from assistd.geometry.calibration import Calibration, load_for_run, load_from_config
+from assistd.latest_frame import FrameTap
 from assistd.logs import get_logger
 from assistd.session.recorder import SessionRecorder
 from assistd.sources.base import FrameSource
@@ -216,7 +216,7 @@ class Pipeline:
         return int(code)
 
 
-def open_arm(config: Config, source: FrameSource) -> Arm:
+def open_arm(config: Config, source: FrameSource, calibration: Calibration | None = None) -> Arm:
     """The configured arm (not yet connected). A sim arm with the sim camera is bound to the
     simulated world: it moves blocks there and appears in the frames."""
     from assistd.arms.factory import open_arm as open_configured_arm
@@ -229,7 +229,7 @@ def open_arm(config: Config, source: FrameSource) -> Arm:
         if isinstance(source, SimSource):
             arm, _ = open_scene_arm(source.ensure_scene(), config.arm, rate=camera.speed)
             return arm
-    return open_configured_arm(config)
+    return open_configured_arm(config, calibration=calibration)
 
 
 def frames_overflow(config: Config) -> Overflow:
@@ -241,18 +241,15 @@ def frames_overflow(config: Config) -> Overflow:
     return Overflow.LATEST
 
 
-def open_trigger(config: Config, *, trace: bool = False) -> Trigger:
+def open_trigger(
+    config: Config, *, calibration: Calibration | None = None, trace: bool = False
+) -> Trigger:
     """The event monitor over the calibrated workspace, or the always-on baseline."""
     if config.monitor.mode == "always_on":
         return AlwaysOnTrigger(config.monitor)
     roi: RoiSource = config.monitor.roi
     if roi is None:
-        calibration = load_calibration(
-            config.calibration.dir,
-            config.calibration.camera_to_base,
-            config.calibration.workspace,
-            config.calibration.intrinsics_override,
-        )
+        calibration = calibration or load_from_config(config.calibration)
         roi = functools.partial(workspace_roi, calibration)
     return EventMonitor(config.monitor, roi, trace=trace)
 
@@ -272,17 +269,24 @@ def build_pipeline(
     state_file: Path | None = None,
     rerun_path: Path | None = None,
     trigger: Trigger | None = None,
+    calibration: Calibration | None = None,
 ) -> Pipeline:
     """Wire the stages of ``config`` under one supervisor.
 
     ``max_events`` stops the daemon after that many decisions (events, when nothing plans).
     ``trigger`` replaces the configured one (:func:`open_trigger`): the pipeline benchmark
-    passes an instrumented monitor.
+    passes an instrumented monitor. ``calibration`` is read once here (unless given) and
+    passed to every part that needs it.
     """
-    rerun = _open_rerun(config, rerun_path) if rerun_path is not None else None
-    source = source or open_source(config)
-    arm = open_arm(config, source)
-    trigger = trigger if trigger is not None else open_trigger(config, trace=trace)
+    calibration = calibration or load_for_run(config)
+    rerun = _open_rerun(calibration, rerun_path) if rerun_path is not None else None
+    source = source or open_source(config, calibration)
+    arm = open_arm(config, source, calibration)
+    trigger = (
+        trigger
+        if trigger is not None
+        else open_trigger(config, calibration=calibration, trace=trace)
+    )
     supervisor = Supervisor(config.supervisor)
     frames: Channel[Frame] = Channel("frames", FRAMES_CAPACITY, frames_overflow(config))
     events: Channel[EventSnapshot] = Channel("events", EVENTS_CAPACITY, Overflow.BLOCK)
@@ -341,7 +345,16 @@ def build_pipeline(
     )
     if planning:
         controller = _build_controller(
-            config, pipeline, arm, tap, watch, event_log, event_seen, on_decision, max_events
+            config,
+            calibration,
+            pipeline,
+            arm,
+            tap,
+            watch,
+            event_log,
+            event_seen,
+            on_decision,
+            max_events,
         )
         arm_ready = asyncio.Event()
         supervisor.add_stage(
@@ -390,6 +403,7 @@ def build_pipeline(
 
 def _build_controller(
     config: Config,
+    calibration: Calibration,
     pipeline: Pipeline,
     arm: Arm,
     tap: FrameTap,
@@ -407,7 +421,6 @@ def _build_controller(
     from assistd.robot_phase import RobotPhase
     from assistd.session_sink import SessionEventSink
 
-    calibration = load_from_config(config.calibration)
     parser = Parser.from_config(config, calibration)
     phase = RobotPhase(config, arm, calibration, parser, tap, watch)
 
@@ -418,7 +431,7 @@ def _build_controller(
             return None  # no camera model yet: the robot phase checks again before moving
         return phase.ground_check(plan, objects, intrinsics)
 
-    planner = open_planner(config, ground_check=ground_check)
+    planner = open_planner(config, ground_check=ground_check, calibration=calibration)
     assert planner is not None  # planner.kind != "none"
     fallback = _fallback_planner(config, calibration, ground_check)
 
@@ -572,15 +585,9 @@ async def _after(ready: asyncio.Event, work: Coroutine[Any, Any, None]) -> None:
     await work
 
 
-def _open_rerun(config: Config, path: Path) -> RerunLog:
+def _open_rerun(calibration: Calibration, path: Path) -> RerunLog:
     from assistd.viz.rerun_log import RerunLog
 
-    calibration = load_calibration(
-        config.calibration.dir,
-        config.calibration.camera_to_base,
-        config.calibration.workspace,
-        config.calibration.intrinsics_override,
-    )
     return RerunLog(path, T_base_camera=calibration.T_base_camera)
 
 

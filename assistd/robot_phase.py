@@ -26,9 +26,9 @@ from assistd.execution.executor import Executor
 from assistd.execution.grounding import GroundedPlan, Grounder, GroundingError
 from assistd.execution.primitives import MotionConfig, Primitives, SafetyLimits
 from assistd.execution.verify import Verifier, VerifySettings
-from assistd.frame_tap import FrameTap
 from assistd.geometry.calibration import Calibration
 from assistd.geometry.kinematics import dh_frames_many, inverse_kinematics
+from assistd.latest_frame import FrameTap
 from assistd.logs import get_logger
 from assistd.types import Event, Frame, Intrinsics, ObjectMap, Outcome, Plan
 

@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 
-from assistd.perception.lookahead import Lookahead
+from assistd.perception.early_parse import Lookahead
 from assistd.types import Frame, Intrinsics, ObjectMap
 
 K = Intrinsics(8, 6, 10.0, 10.0, 4.0, 3.0)

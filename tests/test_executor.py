@@ -25,7 +25,7 @@ from assistd.execution.grounding import GroundedPlan, Grounder
 from assistd.execution.primitives import IsClear, MotionConfig, Primitives, SafetyLimits
 from assistd.geometry.calibration import load_default
 from assistd.sim.firmware import Cmd, FirmwareFaults, ReceivedFrame, Silence
-from assistd.sim.observe import observe_world
+from assistd.sim.true_object_map import observe_world
 from assistd.sim.world import Physics, Pose2D, World
 from assistd.types import PickAction, PlaceAction, Plan
 

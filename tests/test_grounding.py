@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from assistd.config import ArmConfig, Config
-from assistd.execution.geometry import TableGeometry, clearance_mm
 from assistd.execution.grounding import (
     GroundedPlan,
     Grounder,
@@ -23,9 +22,10 @@ from assistd.execution.grounding import (
     PickTarget,
     PlaceTarget,
 )
+from assistd.execution.table_frame import TableGeometry, clearance_mm
 from assistd.geometry.calibration import load_default
-from assistd.sim.observe import observe_world
 from assistd.sim.render import NoiseModel, Renderer
+from assistd.sim.true_object_map import observe_world
 from assistd.sim.world import Pose2D, World
 from assistd.types import (
     Grasp,

@@ -26,8 +26,8 @@ from assistd.errors import ConfigError
 from assistd.geometry.calibration import Calibration, load_default
 from assistd.perception.fastsam import FastSAMSegmenter, FastSAMSettings, filter_masks
 from assistd.perception.foreground import foreground
-from assistd.perception.geometry import SceneGeometry, TablePlane, fit_table_plane
 from assistd.perception.parser import Parser
+from assistd.perception.table_plane import SceneGeometry, TablePlane, fit_table_plane
 
 FASTSAM_S_PARAMETERS = 11_790_483
 """FastSAM-s is YOLOv8s-seg with one class: this many parameters."""

@@ -24,10 +24,10 @@ from assistd.bench.parse_scenes import (
 )
 from assistd.config import Config
 from assistd.geometry.calibration import Calibration, load_default
-from assistd.perception.geometry import SceneGeometry
 from assistd.perception.object_measure import measure_height
 from assistd.perception.parser import Parser, ParseResult
 from assistd.perception.segmenter import Instance, Segmenter
+from assistd.perception.table_plane import SceneGeometry
 from assistd.sim.render import Box, Renderer
 from assistd.sim.world import Block, World
 from assistd.types import Frame, Mask, ObjectMap

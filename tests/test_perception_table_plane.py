@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from assistd.geometry.calibration import Calibration, load_default
-from assistd.perception.geometry import (
+from assistd.perception.table_plane import (
     SceneGeometry,
     TablePlane,
     backproject,

@@ -11,7 +11,7 @@ import pytest
 from assistd.config import Config
 from assistd.geometry.calibration import Calibration, load_default
 from assistd.perception.parser import Parser
-from assistd.perception.still_there import moved_since
+from assistd.perception.premotion_check import moved_since
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
 from assistd.sim.world import Pose2D, World

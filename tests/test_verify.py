@@ -31,8 +31,8 @@ from assistd.execution.grounding import GroundedPlan, Grounder
 from assistd.execution.verify import Verdict, Verifier, VerifySettings
 from assistd.geometry.calibration import load_default
 from assistd.sim.firmware import Pose as FirmwarePose
-from assistd.sim.observe import ObservedMap, observe_world
 from assistd.sim.scenarios import suite
+from assistd.sim.true_object_map import ObservedMap, observe_world
 from assistd.sim.world import Physics, Pose2D, World
 from assistd.types import ObjectMap, PickAction, PlaceAction, Plan
 

@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.errors import ArmError
+from assistd.geometry.kinematics import euler_xyz_matrix
 
 Matrix = npt.NDArray[np.float64]
 Angles = tuple[float, float, float, float, float, float]
@@ -87,19 +88,6 @@ def gripper_value(width_mm: float, max_width_mm: float) -> int:
     return max(1, min(100, math.ceil(100.0 * width_mm / max_width_mm - 1e-9)))
 
 
-def _rotation(rx: float, ry: float, rz: float) -> Matrix:
-    cx, sx = math.cos(math.radians(rx)), math.sin(math.radians(rx))
-    cy, sy = math.cos(math.radians(ry)), math.sin(math.radians(ry))
-    cz, sz = math.cos(math.radians(rz)), math.sin(math.radians(rz))
-    return np.array(
-        [
-            [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
-            [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
-            [-sy, cy * sx, cy * cx],
-        ]
-    )
-
-
 @dataclass(frozen=True, slots=True)
 class Pose:
     """A pose in the base frame: millimetres and fixed-axis XYZ Euler degrees (see module doc)."""
@@ -142,7 +130,7 @@ class Pose:
 
     def matrix(self) -> Matrix:
         t = np.eye(4)
-        t[:3, :3] = _rotation(self.rx, self.ry, self.rz)
+        t[:3, :3] = euler_xyz_matrix(self.rx, self.ry, self.rz)
         t[:3, 3] = (self.x, self.y, self.z)
         return t
 
@@ -157,7 +145,9 @@ class Pose:
 
     def turn_deg(self, other: Pose) -> float:
         """The angle of the rotation between the two orientations (wrap-safe)."""
-        r = _rotation(self.rx, self.ry, self.rz).T @ _rotation(other.rx, other.ry, other.rz)
+        r = euler_xyz_matrix(self.rx, self.ry, self.rz).T @ euler_xyz_matrix(
+            other.rx, other.ry, other.rz
+        )
         c = (float(np.trace(r)) - 1.0) / 2.0
         return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 

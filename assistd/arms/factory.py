@@ -10,7 +10,7 @@ from assistd.arms.base import Arm
 from assistd.arms.dry_run import DryRunArm
 from assistd.arms.mycobot import MyCobotArm, MyCobotSettings
 from assistd.config import Config
-from assistd.geometry.calibration import load_from_config
+from assistd.geometry.calibration import Calibration, load_from_config
 
 
 def open_arm(
@@ -20,8 +20,10 @@ def open_arm(
     baud: int | None = None,
     settings: MyCobotSettings | None = None,
     sim_blocks_mm: tuple[tuple[float, float], ...] = (),
+    calibration: Calibration | None = None,
 ) -> Arm:
-    """The configured arm, not yet connected (``pipeline.open_arm`` should call this)."""
+    """The configured arm, not yet connected (``pipeline.open_arm`` should call this); the
+    emulated arm's world lies on ``calibration``'s table (else the config's files)."""
     arm_config = config.arm
     if arm_config.kind == "none":
         return DryRunArm()
@@ -31,7 +33,7 @@ def open_arm(
     from assistd.arms.sim import WorldHooks, open_sim_arm
     from assistd.sim.world import Pose2D, World
 
-    workspace = load_from_config(config.calibration).workspace
+    workspace = (calibration or load_from_config(config.calibration)).workspace
     regions = {"work_area": workspace.regions.work_area}
     regions["candidate_tray"] = workspace.regions.candidate_tray
     world = World(table_z=workspace.table_z, regions=regions)

@@ -5,8 +5,8 @@ actions, the plan a correct planner would send (pick each result block from the 
 it right of ``=``, then right of the previous digit), and one :class:`ControllerStep` run on
 the emulated arm — the real ``pymycobot.MyCobot280`` on the emulator's pty, the world bound to
 its gripper, the arm on an accelerated clock — observed by the simulator's ground-truth parser
-(:func:`~assistd.sim.observe.observe_world`). Each trial runs twice from the same seed, without
-and with retries, so the two differ only in the retries.
+(:func:`~assistd.sim.true_object_map.observe_world`). Each trial runs twice from the same
+seed, without and with retries, so the two differ only in the retries.
 
 Besides the verifier's verdict, each trial is scored on the world's own truth
 (:func:`world_truth`): the work area reads as the completed expression, each result block is
@@ -37,8 +37,8 @@ from assistd.execution.verify import Verifier, VerifySettings
 from assistd.geometry.calibration import DEFAULT_DIR, Calibration, load_default
 from assistd.sim.clock import RateClock
 from assistd.sim.firmware import FirmwareFaults
-from assistd.sim.observe import ObservedMap, observe_world
 from assistd.sim.scenarios import Scenario, suite
+from assistd.sim.true_object_map import ObservedMap, observe_world
 from assistd.sim.world import Physics, World
 from assistd.types import Action, ObjectMap, PickAction, PlaceAction, Plan
 

@@ -668,7 +668,7 @@ async def bench_soak(
 
 
 def _parsed_ahead(pipeline: Pipeline) -> dict[str, int]:
-    """How many events found I⁺ already parsed (assistd.perception.lookahead)."""
+    """How many events found I⁺ already parsed (assistd.perception.early_parse)."""
     controller = pipeline.controller
     if controller is None:
         return {"hits": 0, "misses": 0}

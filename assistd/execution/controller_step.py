@@ -6,7 +6,7 @@ it was planned on. What it plugs in:
 ``observe``
     ``async () -> ObjectMap``: a fresh, stable observation parsed into an object map (the
     pipeline's parser on the next stable frame; in tests and benchmarks the simulator's
-    ground truth, :func:`assistd.sim.observe.observe_world`).
+    ground truth, :func:`assistd.sim.true_object_map.observe_world`).
 ``recover``
     ``async () -> str``: what to do after a persistent failure, returning a description
     (default: :meth:`~assistd.execution.primitives.Primitives.recover` — open the gripper and

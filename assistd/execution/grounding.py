@@ -3,7 +3,7 @@
 The planner never gives coordinates (the paper's "Local Post-Processing"): every ID is resolved
 here in the post-event object map T⁺, whose entries carry camera-frame geometry from RGB-D
 back-projection, and turned into base-frame targets through the calibrated ``T_base_camera``
-(:mod:`assistd.execution.geometry`).
+(:mod:`assistd.execution.table_frame`).
 
 ``pick(id)``
     The object's grasp proposal: its point → base frame (x, y); the heights are the configured
@@ -61,7 +61,14 @@ import numpy as np
 from assistd.arms.base import OBSERVATION_ANGLES, Angles, Pose
 from assistd.config import Config
 from assistd.errors import ArmError, AssistdError
-from assistd.execution.geometry import (
+from assistd.execution.primitives import (
+    MotionConfig,
+    SafetyLimits,
+    Step,
+    plan_pick,
+    plan_place,
+)
+from assistd.execution.table_frame import (
     FloatArray,
     Footprint,
     TableGeometry,
@@ -69,13 +76,6 @@ from assistd.execution.geometry import (
     clearance_mm,
     wrap_period,
     wrap_rad,
-)
-from assistd.execution.primitives import (
-    MotionConfig,
-    SafetyLimits,
-    Step,
-    plan_pick,
-    plan_place,
 )
 from assistd.geometry.calibration import Calibration, load_from_config
 from assistd.geometry.kinematics import inverse_kinematics

@@ -44,8 +44,8 @@ import numpy as np
 
 from assistd.config import ArmConfig
 from assistd.execution.executor import ExecutionReport
-from assistd.execution.geometry import TableGeometry, TableObject
 from assistd.execution.grounding import GroundedPlan, PickTarget, PlaceTarget
+from assistd.execution.table_frame import TableGeometry, TableObject
 from assistd.types import ObjectMap, Outcome
 
 Label = Literal[

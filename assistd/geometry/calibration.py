@@ -39,7 +39,7 @@ from assistd.package_data import CALIBRATION_DIR
 from assistd.types import DistortionModel, Intrinsics, implied_model
 
 if TYPE_CHECKING:
-    from assistd.config import CalibrationConfig
+    from assistd.config import CalibrationConfig, Config
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -500,6 +500,17 @@ def load_from_config(config: CalibrationConfig) -> Calibration:
     return load_calibration(
         config.dir, config.camera_to_base, config.workspace, config.intrinsics_override
     )
+
+
+def load_for_run(config: Config) -> Calibration:
+    """The calibration of one run, read once and passed to every part that needs it: the
+    config's files, and for the simulated camera the intrinsics it renders with
+    (``intrinsics.json`` of the folder, unless ``intrinsics_override`` names another)."""
+    section = config.calibration
+    override = section.intrinsics_override
+    if override is None and config.camera.kind == "sim":
+        override = "intrinsics.json"
+    return load_calibration(section.dir, section.camera_to_base, section.workspace, override)
 
 
 DEFAULT_DIR = CALIBRATION_DIR

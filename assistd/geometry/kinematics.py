@@ -20,11 +20,13 @@ UR-like geometry (up to 8 solutions), each verified by FK and filtered by the jo
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterable, Sequence
 from typing import Final, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation  # type: ignore[import-untyped]
 
 JOINT_MIN_DEG: tuple[float, float, float, float, float, float] = (
     -168.0,
@@ -142,45 +144,29 @@ def joint_origins(angles_deg: Six) -> list[tuple[float, float, float]]:
     return [(float(t[0, 3]), float(t[1, 3]), float(t[2, 3])) for t in dh_frames(angles_deg)]
 
 
-def _rot_xyz(rx: float, ry: float, rz: float) -> Mat:
-    """R = Rz(rz)·Ry(ry)·Rx(rx), radians: the myCobot's fixed-axis XYZ convention."""
-    cx, sx, cy, sy, cz, sz = (
-        math.cos(rx),
-        math.sin(rx),
-        math.cos(ry),
-        math.sin(ry),
-        math.cos(rz),
-        math.sin(rz),
-    )
-    return np.array(
-        [
-            [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
-            [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
-            [-sy, cy * sx, cy * cx],
-        ]
-    )
+def euler_xyz_matrix(rx_deg: float, ry_deg: float, rz_deg: float) -> Mat:
+    """R = Rz(rz)·Ry(ry)·Rx(rx), degrees: the myCobot's fixed-axis XYZ convention (scipy's
+    extrinsic ``"xyz"``)."""
+    matrix: Mat = Rotation.from_euler("xyz", [rx_deg, ry_deg, rz_deg], degrees=True).as_matrix()
+    return matrix
 
 
 def pose_to_matrix(coords: Six) -> Mat:
     """``[x, y, z, rx, ry, rz]`` (mm, degrees) → 4×4 homogeneous transform."""
     t = np.eye(4)
-    t[:3, :3] = _rot_xyz(*(math.radians(v) for v in coords[3:6]))
+    t[:3, :3] = euler_xyz_matrix(*coords[3:6])
     t[:3, 3] = coords[:3]
     return t
 
 
 def matrix_to_pose(t: Mat) -> list[float]:
-    """4×4 transform → ``[x, y, z, rx, ry, rz]`` (mm, degrees); inverts :func:`pose_to_matrix`."""
-    r = t[:3, :3]
-    ry = math.atan2(-r[2, 0], math.hypot(r[0, 0], r[1, 0]))
-    if math.cos(ry) > 1e-9:
-        rx = math.atan2(r[2, 1], r[2, 2])
-        rz = math.atan2(r[1, 0], r[0, 0])
-    else:  # gimbal lock: only rx - rz (ry = +90) or rx + rz (ry = -90) is defined.
-        rz = 0.0
-        rx = math.atan2(r[0, 1] if ry > 0 else -r[0, 1], r[1, 1])
+    """4×4 transform → ``[x, y, z, rx, ry, rz]`` (mm, degrees); inverts :func:`pose_to_matrix`.
+    At gimbal lock (ry = ±90°) only rx ∓ rz is defined: rz is 0, as the firmware reports."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # scipy's "Gimbal lock detected"
+        rx, ry, rz = Rotation.from_matrix(t[:3, :3]).as_euler("xyz", degrees=True)
     x, y, z = (float(v) for v in t[:3, 3])
-    return [x, y, z, math.degrees(rx), math.degrees(ry), math.degrees(rz)]
+    return [x, y, z, float(rx), float(ry), float(rz)]
 
 
 def _wrap_deg(a: float) -> float:

@@ -32,8 +32,8 @@ from assistd.geometry.kinematics import rigid_inverse as invert
 from assistd.handeye.camera import Camera
 from assistd.handeye.marker import MarkerDetector, MarkerNotFound
 from assistd.logs import get_logger
-from assistd.perception.geometry import TablePlane
 from assistd.perception.segmenter import make_segmenter
+from assistd.perception.table_plane import TablePlane
 from assistd.types import Frame
 
 Matrix = npt.NDArray[np.float64]

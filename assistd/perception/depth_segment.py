@@ -3,11 +3,11 @@
 No weights; ~13 ms per 640×480 frame on one core (``assistd bench segment``). The steps,
 each in its own module:
 
-1. :mod:`~assistd.perception.geometry` fits the table plane (RANSAC on back-projected depth,
+1. :mod:`~assistd.perception.table_plane` fits the table plane (RANSAC on back-projected depth,
    refined by least squares) and measures every pixel's height above it.
 2. :mod:`~assistd.perception.foreground`: what stands ``min_height_mm`` above the plane, and
    colour where depth is missing.
-3. :mod:`~assistd.perception.surfaces` and :mod:`~assistd.perception.tops`: the flat top
+3. :mod:`~assistd.perception.surfaces` and :mod:`~assistd.perception.top_faces`: the flat top
    faces, cut at occluding edges, steep sides and colour valleys (rims, slots), with the
    printed glyphs kept as part of their face.
 4. :mod:`~assistd.perception.instances`: one marker per top (distance transform, rows of
@@ -26,10 +26,10 @@ import numpy.typing as npt
 
 from assistd.config import PerceptionConfig
 from assistd.perception.foreground import foreground
-from assistd.perception.geometry import SceneGeometry, TablePlane, measure_scene
 from assistd.perception.instances import split_instances
 from assistd.perception.segmenter import Instance, mask_box, min_area_px
 from assistd.perception.surfaces import depth_jumps, steep_surfaces
+from assistd.perception.table_plane import SceneGeometry, TablePlane, measure_scene
 from assistd.types import Frame
 
 BoolArray = npt.NDArray[np.bool_]

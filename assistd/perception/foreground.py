@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from assistd.perception.geometry import SceneGeometry
+from assistd.perception.table_plane import SceneGeometry
 from assistd.types import Frame
 
 U8 = npt.NDArray[np.uint8]

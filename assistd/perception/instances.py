@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from assistd.perception.tops import flat_tops
+from assistd.perception.top_faces import flat_tops
 
 U8 = npt.NDArray[np.uint8]
 U16 = npt.NDArray[np.uint16]

@@ -14,7 +14,7 @@ z² so that each square millimetre of the top counts once however near the camer
 
 Where an instance has too little depth for its own height (a block inside a dropout), the
 median top height of the measured instances of the same frame stands in, and its top is the
-part of it lit like a top (:func:`~assistd.perception.tops.shaded`).
+part of it lit like a top (:func:`~assistd.perception.top_faces.shaded`).
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from assistd.perception.geometry import SceneGeometry, TablePlane, intersect_plane
 from assistd.perception.segmenter import Instance
 from assistd.perception.surfaces import steep_surfaces
-from assistd.perception.tops import shaded
+from assistd.perception.table_plane import SceneGeometry, TablePlane, intersect_plane
+from assistd.perception.top_faces import shaded
 from assistd.types import Frame, Grasp, Intrinsics, Mask
 
 F64 = npt.NDArray[np.float64]

@@ -18,7 +18,6 @@ import numpy as np
 from assistd.config import Config, PerceptionConfig
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
-from assistd.perception.geometry import SceneGeometry, TablePlane, measure_scene
 from assistd.perception.object_map import assign_ids, build_object_map
 from assistd.perception.object_measure import (
     MeasuredObject,
@@ -27,8 +26,9 @@ from assistd.perception.object_measure import (
     measure_object,
 )
 from assistd.perception.segmenter import Instance, Segmenter, make_segmenter
-from assistd.perception.slivers import absorb_slivers
+from assistd.perception.side_faces import absorb_slivers
 from assistd.perception.symbols import TAUGHT_DIR, Reading, SymbolReader, rectify_top
+from assistd.perception.table_plane import SceneGeometry, TablePlane, measure_scene
 from assistd.types import Frame, ObjectMap
 
 _log = get_logger("assistd.perception.parser")

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from assistd.perception.geometry import SceneGeometry, TablePlane
+from assistd.perception.table_plane import SceneGeometry, TablePlane
 from assistd.types import Frame, Mask
 
 if TYPE_CHECKING:

@@ -24,9 +24,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from assistd.perception.geometry import SceneGeometry, intersect_plane
 from assistd.perception.object_measure import MeasuredObject
 from assistd.perception.segmenter import Instance
+from assistd.perception.table_plane import SceneGeometry, intersect_plane
 
 _TOUCH = np.ones((3, 3), np.uint8)
 _UNDER = 0.85

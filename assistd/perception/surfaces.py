@@ -2,7 +2,7 @@
 
 Both are cuts for the segmenter: a marker must come from the flat top of an object, never
 straddle two objects or sit on a side face. Where depth is missing neither says anything;
-the colour cues of :mod:`assistd.perception.tops` stand in there.
+the colour cues of :mod:`assistd.perception.top_faces` stand in there.
 """
 
 from __future__ import annotations

@@ -4,13 +4,19 @@ from __future__ import annotations
 
 from assistd.config import Config, resolve_api_key
 from assistd.errors import ConfigError
+from assistd.geometry.calibration import Calibration
 from assistd.logs import register_secret
 from assistd.planning.base import Planner
 from assistd.planning.prompts import PromptSet
 from assistd.planning.validate import GroundCheck
 
 
-def open_planner(config: Config, *, ground_check: GroundCheck | None = None) -> Planner | None:
+def open_planner(
+    config: Config,
+    *,
+    ground_check: GroundCheck | None = None,
+    calibration: Calibration | None = None,
+) -> Planner | None:
     """The configured planner, or None for ``kind = "none"`` (detect events only).
 
     ConfigError when what the planner needs is missing: the calibration (rules), the recorded
@@ -25,7 +31,7 @@ def open_planner(config: Config, *, ground_check: GroundCheck | None = None) -> 
         from assistd.planning.rules import RulesPlanner
 
         return RulesPlanner(
-            load_from_config(config.calibration),
+            calibration or load_from_config(config.calibration),
             min_symbol_confidence=planner.min_symbol_confidence,
             ground_check=ground_check,
         )

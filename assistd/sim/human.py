@@ -366,9 +366,7 @@ class ViewTest:
         cam = hulls @ self._r.T + self._t
         z = cam[..., 2]
         near = np.any(z <= NEAR_M, axis=1)  # never for an arm across the table; keep it
-        k = self._k
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.stack((cam[..., 0] / z * k.fx + k.ppx, cam[..., 1] / z * k.fy + k.ppy), axis=-1)
+        uv = self._k.project_points(cam)
         inside = np.all((uv >= self._lo) & (uv <= self._hi), axis=-1)
         seen: npt.NDArray[np.bool_] = near | np.any(inside, axis=1)
         lo, hi = uv.min(axis=1), uv.max(axis=1)

@@ -325,8 +325,6 @@ class Renderer:
         self._cam_pos = calibration.camera_position
         self._light_cam = self._r_cb @ _LIGHT_BASE
         self._fx, self._fy, self._ppx, self._ppy = k.fx, k.fy, k.ppx, k.ppy
-        self._focal = np.array([k.fx, k.fy])
-        self._centre = np.array([k.ppx, k.ppy])
         self._textures: dict[tuple[str, BGR, BlockPrint], npt.NDArray[np.uint8]] = {}
         n = _TEXTURE_PX
         self._tex_src = {
@@ -614,10 +612,8 @@ class Renderer:
     # --- rasterisation ------------------------------------------------------------------
 
     def _project(self, cam: FloatArray) -> tuple[FloatArray, FloatArray]:
-        z = cam[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = cam[:, :2] / z[:, None] * self._focal + self._centre
-        return uv, z
+        """Camera-frame points → pixels (the camera model's own projection) and z."""
+        return self.intrinsics.project_points(cam), cam[:, 2]
 
     def _roi(self, uv: FloatArray) -> tuple[int, int, int, int]:
         lo = uv.min(axis=0)

@@ -11,7 +11,7 @@ image's reading order (rows of about one block height, top to bottom, then left 
 are *not* the world's block IDs, so code under test cannot match objects across observations
 by ID; ``ObservedMap.block_of`` gives the truth for the test. Each entry's centroid is its top
 face's centre in the camera frame, its grasp the same point with the image angle of the
-block's own x axis (the jaws' closing axis convention of :mod:`assistd.execution.geometry`),
+block's own x axis (the jaws' closing axis convention of :mod:`assistd.execution.table_frame`),
 its opening the block's width. Blocks that are not resting on the table (held by the gripper
 or a hand) are left out, as a parser that only keeps objects standing on the table would.
 """
