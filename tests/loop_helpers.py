@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from assistd.cli import app
 from assistd.config import Config, load_config
-from assistd.pipeline import Pipeline, build_pipeline
+from assistd.loop.pipeline import Pipeline, build_pipeline
 from assistd.session.reader import SessionReader
 from assistd.session.recorder import SessionRecorder
 from assistd.sim.firmware import Cmd, MyCobot280Emulator

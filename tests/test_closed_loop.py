@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from assistd.cli import app
 from assistd.config import load_config
-from assistd.pipeline import build_pipeline
+from assistd.loop.pipeline import build_pipeline
 from assistd.session.reader import SessionReader
 from assistd.session.recorder import SessionRecorder
 from assistd.types import DecisionStatus

@@ -13,8 +13,8 @@ import pytest
 
 from assistd.channels import Channel, Overflow
 from assistd.config import Config
-from assistd.controller import ActResult, Controller
 from assistd.geometry.calibration import load_default
+from assistd.loop.controller import ActResult, Controller
 from assistd.perception.parser import Parser
 from assistd.planning.base import Mode, PlannerPayload, PlanRequest, PlanResult
 from assistd.sim.scenarios import get_scenario

@@ -41,12 +41,12 @@ from assistd.config import SimCamera, SupervisorConfig, load_config
 from assistd.errors import CameraError, RecordingError
 from assistd.execution.primitives import ClearanceGuard
 from assistd.geometry.calibration import Calibration, load_calibration
-from assistd.pipeline import Pipeline
+from assistd.loop.pipeline import Pipeline
+from assistd.loop.supervisor import Stage, Supervisor
 from assistd.session.reader import SessionReader
 from assistd.sim.firmware import FirmwareFaults, Silence
 from assistd.sources.rs_writer import write_recording
 from assistd.sources.sim import SimSource
-from assistd.supervisor import Stage, Supervisor
 from assistd.types import DecisionStatus, Frame
 from tests.fake_vlm import API_KEY, FakeVLM, Reply, completion, plan_json
 from tests.loop_helpers import (

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import assistd.session_sink
+import assistd.loop.session_sink
 from assistd.cli import app
 from assistd.errors import StorageError
 from assistd.sim.firmware import Cmd
@@ -106,7 +106,7 @@ def test_injected_enospc_stops_the_loop_and_nothing_moves(
     def full(folder: Path, *args: object, **kwargs: object) -> Path:
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(folder / "pre.jpg"))
 
-    monkeypatch.setattr(assistd.session_sink, "write_event_dir", full)
+    monkeypatch.setattr(assistd.loop.session_sink, "write_event_dir", full)
     config = write_loop_config(tmp_path, scenario=SOLVABLE_FIRST)
     pipeline, code = asyncio.run(run_loop(config, tmp_path / "s", timeout_s=60))
     assert code == 1

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from assistd.cli import app
 from assistd.config import Config, SimCamera
-from assistd.pipeline import build_pipeline
+from assistd.loop.pipeline import build_pipeline
 from assistd.sim.export import export_scenario, truth_path
 from assistd.sim.scene import SceneTruth
 

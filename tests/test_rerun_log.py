@@ -94,7 +94,7 @@ def test_snapshots_objects_targets_and_decisions_are_in_the_file(tmp_path: Path)
 
 async def test_the_pipeline_logs_activity_and_events_with_rerun(tmp_path: Path) -> None:
     from assistd.config import Config, SimCamera
-    from assistd.pipeline import build_pipeline
+    from assistd.loop.pipeline import build_pipeline
 
     path = tmp_path / "live.rrd"
     config = Config(camera=SimCamera(scenario="demo", speed=1000.0, seed=4))

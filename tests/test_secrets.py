@@ -26,7 +26,7 @@ from assistd.cli import app
 from assistd.config import PlannerConfig, load_config
 from assistd.errors import ConfigError
 from assistd.logs import configure_logging, get_logger, register_secret
-from assistd.pipeline import build_pipeline
+from assistd.loop.pipeline import build_pipeline
 from assistd.session.recorder import SessionRecorder
 from tests.fake_vlm import API_KEY, FakeVLM, completion
 from tests.test_planning_event_dir import demo_answer, write_demo

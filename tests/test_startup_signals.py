@@ -25,7 +25,7 @@ import pytest
 
 from assistd import signals
 from assistd.config import SupervisorConfig
-from assistd.supervisor import Stage, Supervisor
+from assistd.loop.supervisor import Stage, Supervisor
 from tests.loop_helpers import read_state_until, write_loop_config
 
 EARLY_ENTRY = [sys.executable, "-c", "from assistd.signals import main; main()"]

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from assistd.cli import app
 from assistd.config import Config, SimCamera
-from assistd.pipeline import build_pipeline
+from assistd.loop.pipeline import build_pipeline
 from assistd.state import DaemonState, StateFile, health
 
 

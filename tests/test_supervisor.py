@@ -11,8 +11,8 @@ import pytest
 
 from assistd.config import Backoff, SupervisorConfig
 from assistd.errors import RecordingError
+from assistd.loop.supervisor import Crash, ExitCode, Stage, Supervisor
 from assistd.sdnotify import Notifier
-from assistd.supervisor import Crash, ExitCode, Stage, Supervisor
 from tests.notify_socket import NotifySocket
 
 FAST = SupervisorConfig(

@@ -25,11 +25,11 @@ from assistd.bench.execution import (
     world_truth,
 )
 from assistd.config import ArmConfig, Config
-from assistd.execution.controller_step import ControllerStep, retry_plan
 from assistd.execution.executor import ActionRecord, ExecutionReport
 from assistd.execution.grounding import GroundedPlan, Grounder
 from assistd.execution.verify import Verdict, Verifier, VerifySettings
 from assistd.geometry.calibration import load_default
+from assistd.loop.controller_step import ControllerStep, retry_plan
 from assistd.sim.firmware import Pose as FirmwarePose
 from assistd.sim.scenarios import suite
 from assistd.sim.true_object_map import ObservedMap, observe_world

@@ -52,9 +52,10 @@ import numpy as np
 
 from assistd.arms.base import Angles, Arm, ArmStatus, Grip, Pose
 from assistd.config import ArmConfig, CalibrationConfig, Config, PlannerConfig, SimCamera
-from assistd.controller import ActResult, Actuator
 from assistd.geometry.calibration import DEFAULT_DIR
-from assistd.pipeline import FrameStats, Pipeline, Trigger, build_pipeline, open_trigger
+from assistd.loop.controller import ActResult, Actuator
+from assistd.loop.pipeline import FrameStats, Pipeline, Trigger, build_pipeline, open_trigger
+from assistd.loop.robot_phase import RobotPhase
 from assistd.planning.base import (
     Mode,
     PayloadObject,
@@ -62,7 +63,6 @@ from assistd.planning.base import (
     PlanRequest,
     PlanResult,
 )
-from assistd.robot_phase import RobotPhase
 from assistd.session.recorder import SessionRecorder
 from assistd.types import Decision, Event, EventSnapshot, Frame, ObjectMap, Plan
 

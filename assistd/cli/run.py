@@ -190,7 +190,7 @@ def _print_event(record: dict[str, Any]) -> None:
 
 
 def _print_decision(decision: Decision) -> None:
-    from assistd.pipeline import describe_decision
+    from assistd.loop.pipeline import describe_decision
 
     typer.echo(
         f"decision {decision.event_id} [{decision.mode}/{decision.planner}]: "
@@ -214,7 +214,7 @@ def _run_pipeline(
 
     from assistd import signals
     from assistd.geometry.calibration import load_for_run
-    from assistd.pipeline import build_pipeline
+    from assistd.loop.pipeline import build_pipeline
     from assistd.session.recorder import SessionRecorder
 
     def stopped_in_startup(reason: str, session: SessionRecorder | None) -> int:

@@ -24,14 +24,14 @@ from typing import Any
 import numpy as np
 
 from assistd.config import CalibrationConfig, Config, MonitorConfig, SimCamera
-from assistd.controller import ActResult, EventSink
 from assistd.errors import ConfigError
 from assistd.eval.trial import Mode, Region, TrialObject, TrialRecord
 from assistd.geometry.calibration import Calibration, load_from_config
 from assistd.logs import get_logger
+from assistd.loop.controller import ActResult, EventSink
+from assistd.loop.session_sink import SessionEventSink
 from assistd.planning.base import MODES, PlannerPayload, PlanResult
 from assistd.session.recorder import SessionRecorder
-from assistd.session_sink import SessionEventSink
 from assistd.sim.human import HumanStyle
 from assistd.sim.scenarios import Scenario, suite
 from assistd.sim.scene import SimScene
@@ -175,7 +175,7 @@ async def run_trial(
     settings: EvalSettings,
     out_dir: Path,
 ) -> TrialRecord:
-    from assistd.pipeline import build_pipeline
+    from assistd.loop.pipeline import build_pipeline
     from assistd.sources.sim import SimSource
 
     trial_id = f"{scenario.id}@{mode}"

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import asyncio
 
-from assistd.controller import ActResult
 from assistd.logs import get_logger
+from assistd.loop.controller import ActResult
 from assistd.planning.base import PlannerPayload, PlanResult
 from assistd.session import layout
 from assistd.session.event_dir import write_event_dir, write_plan_records

@@ -1,7 +1,7 @@
 """The robot phase as the controller sees it: ground, execute, observe, verify, retry, recover.
 
-:class:`RobotPhase` adapts :class:`~assistd.execution.controller_step.ControllerStep` to the
-controller's :class:`~assistd.controller.Actuator`: it watches for people outside the arm's
+:class:`RobotPhase` adapts :class:`~assistd.loop.controller_step.ControllerStep` to the
+controller's :class:`~assistd.loop.controller.Actuator`: it watches for people outside the arm's
 corridor while the arm moves (:mod:`assistd.events.human_watch`), and observes through the
 pipeline's frame tap and the same parser that made the plan's object map, so verification
 compares like with like.
@@ -19,17 +19,17 @@ from assistd.arms.base import Arm
 from assistd.arms.dry_run import DryRunArm
 from assistd.arms.mycobot import MyCobotArm, MyCobotSettings
 from assistd.config import Config
-from assistd.controller import ActResult, Parser
 from assistd.events.human_watch import HumanWatch, corridor_mask
-from assistd.execution.controller_step import ControllerStep
 from assistd.execution.executor import Executor
 from assistd.execution.grounding import GroundedPlan, Grounder, GroundingError
 from assistd.execution.primitives import MotionConfig, Primitives, SafetyLimits
 from assistd.execution.verify import Verifier, VerifySettings
 from assistd.geometry.calibration import Calibration
 from assistd.geometry.kinematics import dh_frames_many, inverse_kinematics
-from assistd.latest_frame import FrameTap
 from assistd.logs import get_logger
+from assistd.loop.controller import ActResult, Parser
+from assistd.loop.controller_step import ControllerStep
+from assistd.loop.latest_frame import FrameTap
 from assistd.types import Event, Frame, Intrinsics, ObjectMap, Outcome, Plan
 
 log = get_logger("assistd.robot_phase")

@@ -32,14 +32,14 @@ from assistd.events.monitor import EventMonitor
 from assistd.events.records import EventLog, event_record
 from assistd.events.roi import workspace_roi
 from assistd.geometry.calibration import Calibration, load_for_run, load_from_config
-from assistd.latest_frame import FrameTap
 from assistd.logs import get_logger
+from assistd.loop.latest_frame import FrameTap
+from assistd.loop.supervisor import Crash, Stage, Supervisor
 from assistd.session.recorder import SessionRecorder
 from assistd.sources.base import FrameSource
 from assistd.sources.capture import capture
 from assistd.sources.factory import open_source
 from assistd.state import DaemonState, StateFile
-from assistd.supervisor import Crash, Stage, Supervisor
 from assistd.types import (
     Decision,
     DecisionStatus,
@@ -52,7 +52,7 @@ from assistd.types import (
 )
 
 if TYPE_CHECKING:
-    from assistd.controller import Controller
+    from assistd.loop.controller import Controller
     from assistd.planning.base import Planner, PlannerPayload
     from assistd.viz.rerun_log import RerunLog
 
@@ -414,12 +414,12 @@ def _build_controller(
     max_events: int | None,
 ) -> Controller:
     """The decision stage and everything it drives: parser, planner, robot phase, sinks."""
-    from assistd.controller import Controller, NullSink
+    from assistd.loop.controller import Controller, NullSink
+    from assistd.loop.robot_phase import RobotPhase
+    from assistd.loop.session_sink import SessionEventSink
     from assistd.perception.parser import Parser
     from assistd.planning.factory import open_planner
     from assistd.planning.payload import build_payload
-    from assistd.robot_phase import RobotPhase
-    from assistd.session_sink import SessionEventSink
 
     parser = Parser.from_config(config, calibration)
     phase = RobotPhase(config, arm, calibration, parser, tap, watch)

@@ -38,7 +38,7 @@ from assistd.execution.verify import Verdict, Verifier
 from assistd.logs import get_logger
 from assistd.types import Action, ObjectMap, Outcome, PickAction, PlaceAction, Plan
 
-log = get_logger("assistd.controller")
+log = get_logger("assistd.loop.controller")
 
 Observe = Callable[[], Awaitable[ObjectMap]]
 Recover = Callable[[], Awaitable[str]]
