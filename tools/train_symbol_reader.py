@@ -188,18 +188,8 @@ def render(
     if rng.random() < 0.3:  # a sliver of the block's side or the table
         r = max(1, int(rng.uniform(0.005, 0.05) * _BIG))
         side = rng.uniform(30, 200, 3)
-        edge = rng.integers(4)
-        if edge == 0:
-            img[:r] = side
-        elif edge == 1:
-            img[-r:] = side
-        elif edge == 2:
-            img[:, :r] = side
-        else:
-            img[:, -r:] = side
-    if (
-        not legible and rng.random() < 0.05
-    ):  # half covered (a finger, a neighbour): no symbol to read
+        _paint_edge(img, int(rng.integers(4)), r, side)
+    if not legible and rng.random() < 0.05:  # half covered (a finger, a neighbour)
         img = _cover(img, rng)
     # As seen: the face at its native size, re-warped by a rectification that is off by a bit.
     native = int(rng.integers(24, 41) if legible else rng.integers(16, 45))
@@ -221,20 +211,18 @@ def render(
 
 
 def _cover(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Over half the face hidden: no symbol to read (*reject*)."""
     share = rng.uniform(0.4, 0.7)
     colour = rng.uniform(60, 220, 3)
     out = img.copy()
-    n = int(share * _BIG)
-    side = rng.integers(4)
-    if side == 0:
-        out[:n] = colour
-    elif side == 1:
-        out[-n:] = colour
-    elif side == 2:
-        out[:, :n] = colour
-    else:
-        out[:, -n:] = colour
+    _paint_edge(out, int(rng.integers(4)), int(share * _BIG), colour)
     return out
+
+
+def _paint_edge(img: np.ndarray, edge: int, width: int, colour: np.ndarray) -> None:
+    """Paint a band ``width`` px wide along one edge (0 top, 1 bottom, 2 left, 3 right)."""
+    band = {0: np.s_[:width], 1: np.s_[-width:], 2: np.s_[:, :width], 3: np.s_[:, -width:]}
+    img[band[edge]] = colour
 
 
 def _samples(job: tuple[str, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
