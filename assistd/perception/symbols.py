@@ -22,7 +22,7 @@ Symbols are the planner's internal ASCII: ``0``–``9``, ``+``, ``-``, ``*`` (×
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import cast
 
@@ -405,10 +405,10 @@ class SymbolReader:
         untaught = reading.symbol is not None and reading.symbol not in self.taught.symbols
         if taught.confidence >= self.min_confidence:
             close = taught.score >= TemplateMatcher.SCORE_FULL
-            return taught if not untaught or close else _accepted(taught, 1.1)
+            return taught if not untaught or close else _abstained(taught)
         if untaught:
             return reading
-        return _accepted(taught, 1.1)  # abstain, with the best taught match for the logs
+        return _abstained(taught)  # with the best taught match, for the logs
 
     def _read_model(self, glyph: Glyph, crop: U8, visible: float) -> Reading:
         probs = self.model.probabilities(turn_features(glyph))
@@ -459,10 +459,12 @@ def _turn_putting_below(offset: tuple[float, float]) -> int:
 
 
 def _accepted(reading: Reading, floor: float) -> Reading:
-    if reading.confidence >= floor:
-        return reading
-    return Reading(None, reading.confidence, reading.best, reading.score, reading.runner_up,
-                   reading.runner_up_score, reading.quarter_turns, reading.source)  # fmt: skip
+    return reading if reading.confidence >= floor else _abstained(reading)
+
+
+def _abstained(reading: Reading) -> Reading:
+    """The same reading with no symbol: what was best stays for the logs."""
+    return replace(reading, symbol=None)
 
 
 def _seen(visible: float) -> float:
