@@ -61,7 +61,7 @@ def colour_says_object(
     # Equal priors; the floor keeps colours seen in neither from becoming objects.
     ratio = obj_hist / (obj_hist + table_hist + np.float32(1e-4))
     # (x, y) of every hole, N×2 (N×1×2 in OpenCV 4); np.nonzero is 10× slower.
-    points = np.asarray(cv2.findNonZero(holes.view(np.uint8))).reshape(-1, 2)
+    points = np.asarray(cv2.findNonZero(holes.view(np.uint8)), np.int32).reshape(-1, 2)
     xs, ys = points[:, 0], points[:, 1]
     prob = np.zeros(holes.shape, np.float32)
     prob[ys, xs] = ratio[_bin(color[ys, xs])]

@@ -147,7 +147,8 @@ def _markers(filled: U8, mask: BoolArray) -> U16:
     dist = cast(F32, cv2.distanceTransform(filled, cv2.DIST_L2, 3))
     deep = _deep(cast(I32, pieces), count, dist)
     # Foreground parts with no marker get one from their own shape.
-    parts, part_labels = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
+    parts, found = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
+    part_labels = np.asarray(found, np.int32)
     if parts > 1:
         marked = np.bincount(part_labels[deep], minlength=parts) > 0
         marked[0] = True
@@ -155,7 +156,7 @@ def _markers(filled: U8, mask: BoolArray) -> U16:
         if orphan.any():
             lonely = (mask & orphan).view(np.uint8)
             own_dist = cast(F32, cv2.distanceTransform(lonely, cv2.DIST_L2, 3))
-            deep |= _deep(cast(I32, part_labels * orphan), parts, own_dist)
+            deep |= _deep(part_labels * orphan, parts, own_dist)
     _, markers = cv2.connectedComponents(deep.view(np.uint8), connectivity=8, ltype=cv2.CV_16U)
     return cast(U16, markers)
 
@@ -201,9 +202,10 @@ def _nearest(labels: U16, allowed: BoolArray) -> U16:
     if not seeds.any():
         return labels
     src = (~seeds).view(np.uint8)
-    _, nearest = cv2.distanceTransformWithLabels(
+    _, nearest_found = cv2.distanceTransformWithLabels(
         src, cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL
     )
+    nearest = np.asarray(nearest_found, np.int32)
     # Each labelled pixel has its own index in ``nearest``; map indices back to labels.
     lut = np.zeros(int(nearest.max()) + 1, np.uint16)
     lut[nearest[seeds]] = labels[seeds]

@@ -120,7 +120,8 @@ def _fill_enclosed_ink(cores: U8, darkness: F32) -> U8:
     outline = np.zeros_like(cores)
     cv2.drawContours(outline, contours, -1, 1, thickness=cv2.FILLED)
     holes = outline & (1 - cores)
-    count, labels = cv2.connectedComponents(holes, connectivity=4)
+    count, found = cv2.connectedComponents(holes, connectivity=4)
+    labels = np.asarray(found, np.int32)
     if count <= 1:
         return cores
     flat = labels.ravel()
