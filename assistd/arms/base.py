@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.errors import ArmError
-from assistd.geometry.kinematics import euler_xyz_matrix
+from assistd.geometry.kinematics import euler_xyz_matrix, rotation_between_deg
 
 Matrix = npt.NDArray[np.float64]
 Angles = tuple[float, float, float, float, float, float]
@@ -145,11 +145,10 @@ class Pose:
 
     def turn_deg(self, other: Pose) -> float:
         """The angle of the rotation between the two orientations (wrap-safe)."""
-        r = euler_xyz_matrix(self.rx, self.ry, self.rz).T @ euler_xyz_matrix(
-            other.rx, other.ry, other.rz
+        return rotation_between_deg(
+            euler_xyz_matrix(self.rx, self.ry, self.rz),
+            euler_xyz_matrix(other.rx, other.ry, other.rz),
         )
-        c = (float(np.trace(r)) - 1.0) / 2.0
-        return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
     def __str__(self) -> str:
         return (

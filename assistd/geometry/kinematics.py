@@ -26,7 +26,7 @@ from typing import Final, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation  # type: ignore[import-untyped]
+from scipy.spatial.transform import Rotation, Slerp  # type: ignore[import-untyped]
 
 JOINT_MIN_DEG: tuple[float, float, float, float, float, float] = (
     -168.0,
@@ -149,6 +149,21 @@ def euler_xyz_matrix(rx_deg: float, ry_deg: float, rz_deg: float) -> Mat:
     extrinsic ``"xyz"``)."""
     matrix: Mat = Rotation.from_euler("xyz", [rx_deg, ry_deg, rz_deg], degrees=True).as_matrix()
     return matrix
+
+
+def rotation_between_deg(r_a: Mat, r_b: Mat) -> float:
+    """The angle (degrees, 0–180) of the rotation taking orientation ``r_a`` to ``r_b``."""
+    return float(np.degrees(Rotation.from_matrix(r_a[:3, :3].T @ r_b[:3, :3]).magnitude()))
+
+
+def slerp_transform(a: Mat, b: Mat, s: float) -> Mat:
+    """The 4×4 transform a fraction ``s`` of the way from ``a`` to ``b``: straight-line
+    position, shortest-arc rotation (scipy's Slerp)."""
+    rotations = Rotation.from_matrix(np.stack((a[:3, :3], b[:3, :3])))
+    out = np.eye(4)
+    out[:3, :3] = Slerp([0.0, 1.0], rotations)([s]).as_matrix()[0]
+    out[:3, 3] = a[:3, 3] + s * (b[:3, 3] - a[:3, 3])
+    return out
 
 
 def pose_to_matrix(coords: Six) -> Mat:

@@ -22,6 +22,8 @@ from assistd.geometry.kinematics import (
     joint_origins,
     matrix_to_pose,
     pose_to_matrix,
+    rotation_between_deg,
+    slerp_transform,
 )
 from assistd.sim.firmware import urdf
 from assistd.sim.firmware.config import EmulatorConfig
@@ -30,50 +32,6 @@ from assistd.sim.firmware.protocol import Six
 from assistd.sim.firmware.urdf import Mat, Vec, urdf_flange, urdf_inverse_kinematics
 
 log = logging.getLogger(__name__)
-
-
-def rotation_angle(r_a: Mat, r_b: Mat) -> float:
-    """Angle (rad) of the rotation taking ``r_a`` to ``r_b``."""
-    c = (float(np.trace(r_a.T @ r_b)) - 1.0) / 2.0
-    return math.acos(max(-1.0, min(1.0, c)))
-
-
-def _quat(r: Mat) -> Vec:
-    """Unit quaternion (w, x, y, z) of a rotation matrix."""
-    w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
-    q = np.array([w, x, y, z])
-    return q / float(np.linalg.norm(q))
-
-
-def _quat_to_matrix(q: Vec) -> Mat:
-    w, x, y, z = (float(v) for v in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def _interpolate(a: Mat, b: Mat, s: float) -> Mat:
-    """Straight-line position, shortest-arc (slerp) rotation between two transforms."""
-    qa, qb = _quat(a[:3, :3]), _quat(b[:3, :3])
-    dot = float(np.dot(qa, qb))
-    if dot < 0:
-        qb, dot = -qb, -dot
-    if dot > 0.9995:
-        q = qa + s * (qb - qa)
-    else:
-        omega = math.acos(dot)
-        q = (math.sin((1 - s) * omega) * qa + math.sin(s * omega) * qb) / math.sin(omega)
-    out = np.eye(4)
-    out[:3, :3] = _quat_to_matrix(q / float(np.linalg.norm(q)))
-    out[:3, 3] = a[:3, 3] + s * (b[:3, 3] - a[:3, 3])
-    return out
 
 
 @dataclass
@@ -178,7 +136,7 @@ class Arm:
         for k in range(1, steps + 1):
             at = start + (s - start) * k / steps
             q = urdf_inverse_kinematics(
-                _interpolate(m.start, m.target, at), self.angles, *self._limits()
+                slerp_transform(m.start, m.target, at), self.angles, *self._limits()
             )
             if q is None or float(np.max(np.abs(q - self.angles))) > _MAX_LINEAR_STEP_DEG:
                 self.error = ERR_NO_ADJACENT
@@ -305,7 +263,7 @@ class Arm:
             return
         start = urdf_flange(start_angles)
         dist = float(np.linalg.norm(flange_goal[:3, 3] - start[:3, 3]))
-        turn = math.degrees(rotation_angle(start[:3, :3], flange_goal[:3, :3]))
+        turn = rotation_between_deg(start, flange_goal)
         lin = self.cfg.max_linear_speed_mm_s * max(1, min(100, speed)) / 100.0
         duration = max(dist / lin, turn / self._joint_speed(speed))
         steps = max(1, math.ceil(dist / 2.0 + turn / 2.0))

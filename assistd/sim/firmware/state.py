@@ -8,16 +8,15 @@ reply, as on the real 280.
 from __future__ import annotations
 
 import logging
-import math
 import struct
 from collections.abc import Callable
 
 import numpy as np
 
-from assistd.geometry.kinematics import pose_to_matrix
+from assistd.geometry.kinematics import pose_to_matrix, rotation_between_deg
 from assistd.sim.firmware.config import EmulatorConfig
 from assistd.sim.firmware.hooks import ArmWorldHooks
-from assistd.sim.firmware.motion import ERR_NO_IK, NO_ERROR, Arm, rotation_angle
+from assistd.sim.firmware.motion import ERR_NO_IK, NO_ERROR, Arm
 from assistd.sim.firmware.protocol import (
     ACK,
     Cmd,
@@ -244,7 +243,7 @@ class Firmware(Arm):
             want = pose_to_matrix(decode_coords(p))
             have = urdf_flange(self.angles) @ self._end_matrix()
             dist = float(np.linalg.norm(want[:3, 3] - have[:3, 3]))
-            turn = math.degrees(rotation_angle(want[:3, :3], have[:3, :3]))
+            turn = rotation_between_deg(want, have)
             ok = dist <= self.cfg.in_position_tolerance_mm and (
                 turn <= self.cfg.in_position_tolerance_deg
             )
