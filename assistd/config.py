@@ -496,7 +496,7 @@ class MarkerConfig(Section):
 
 
 class HandEyeConfig(Section):
-    """``assistd calibrate``: the eye-to-hand camera-to-base calibration (assistd.handeye)."""
+    """``assistd calibrate handeye``: the eye-to-hand camera-to-base calibration."""
 
     marker: MarkerConfig = MarkerConfig()
     poses: int = Field(default=15, ge=3, le=200)
@@ -522,7 +522,7 @@ class HandEyeConfig(Section):
     """The orientations must spread at least this far about two independent axes."""
     method: Literal["shah", "li", "tsai", "park", "horaud", "andreff", "daniilidis"] = "shah"
     """OpenCV solver: shah/li are cv2.calibrateRobotWorldHandEye, the others
-    cv2.calibrateHandEye on inverted robot poses (see assistd.handeye.solve)."""
+    cv2.calibrateHandEye on inverted robot poses (see assistd.calibrate.handeye.solve)."""
     refine: bool = True
     """Refine the closed-form solution by minimising the marker corners' reprojection error."""
     max_residual_mm: float = Field(default=5.0, gt=0)

@@ -20,18 +20,18 @@ import pytest
 from typer.testing import CliRunner
 
 from assistd.arms.base import OBSERVATION_ANGLES, Pose
+from assistd.calibrate.handeye.camera import Camera
+from assistd.calibrate.handeye.marker import MarkerSpec
+from assistd.calibrate.handeye.poses import PosePlan, generate_poses, load_poses
+from assistd.calibrate.handeye.result import write_camera_to_base
+from assistd.calibrate.handeye.routine import calibrate, pose_matrix_m
+from assistd.calibrate.handeye.sim import SimRig, open_sim_rig
+from assistd.calibrate.handeye.solve import Sample, check_samples, compare, invert, solve
 from assistd.cli import app
 from assistd.config import Config, HandEyeConfig, SafetyConfig
 from assistd.errors import CalibrationError, ConfigError
 from assistd.execution.primitives import SafetyLimits
 from assistd.geometry.calibration import DEFAULT_DIR, load_calibration, load_default
-from assistd.handeye.camera import Camera
-from assistd.handeye.marker import MarkerSpec
-from assistd.handeye.poses import PosePlan, generate_poses, load_poses
-from assistd.handeye.result import write_camera_to_base
-from assistd.handeye.routine import calibrate, pose_matrix_m
-from assistd.handeye.sim import SimRig, open_sim_rig
-from assistd.handeye.solve import Sample, check_samples, compare, invert, solve
 from assistd.types import Frame, Intrinsics
 
 NOMINAL = load_default()

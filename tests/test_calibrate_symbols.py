@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from assistd import teach_symbols as teach
+from assistd.calibrate import symbol_faces as teach
 from assistd.cli import app
 from assistd.config import Config, load_config
 from assistd.geometry.calibration import Calibration, load_calibration, load_from_config

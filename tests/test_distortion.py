@@ -22,9 +22,9 @@ import cv2
 import numpy as np
 import pytest
 
+from assistd.calibrate.handeye.marker import MarkerDetector, MarkerSpec, _undistort_maps, project
 from assistd.config import Config, RecordingCamera
 from assistd.geometry.calibration import IntrinsicsFile, load_default
-from assistd.handeye.marker import MarkerDetector, MarkerSpec, _undistort_maps, project
 from assistd.session.event_dir import read_event_dir, write_event_dir
 from assistd.sources.realsense import RealSenseSource, from_rs_intrinsics
 from assistd.sources.rs_sdk import rs

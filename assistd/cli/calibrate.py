@@ -78,7 +78,7 @@ def calibrate_handeye(
 def _calibrate_handeye(config: Path, poses: int | None, out: Path | None, verify: bool) -> None:
     cfg = _load(config)
     _setup_logging(cfg)
-    from assistd.handeye.command import run_calibration
+    from assistd.calibrate.handeye.command import run_calibration
 
     try:
         outcome = asyncio.run(run_calibration(cfg, poses=poses, out=out, verify_after=verify))
@@ -134,7 +134,7 @@ def calibrate_symbols(
 
     cfg = _load(config)
     _setup_logging(cfg, level="warning")
-    from assistd import teach_symbols as teach
+    from assistd.calibrate import symbol_faces as teach
 
     try:
         parsed_labels = teach.parse_labels(labels) if labels is not None else None

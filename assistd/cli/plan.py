@@ -54,7 +54,7 @@ def plan_event(
 
     Exit codes: 0 a validated plan (acting or waiting), 1 rejected, 2 bad input.
     """
-    from assistd.planning.replan import replan, report
+    from assistd.plan_event import plan_recorded, report
 
     cfg = _load(config) if config else Config()
     _check_key(
@@ -62,7 +62,7 @@ def plan_event(
     )
     try:
         event, request, result = asyncio.run(
-            replan(
+            plan_recorded(
                 event_dir,
                 planner.value,
                 mode.value if mode else None,

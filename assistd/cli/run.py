@@ -138,7 +138,7 @@ def replay(
 
 
 def _replan_session(session: Path, base: Config, planner: str) -> None:
-    from assistd.planning.replan import replan
+    from assistd.plan_event import plan_recorded
     from assistd.session.reader import SessionReader
 
     try:
@@ -161,7 +161,7 @@ def _replan_session(session: Path, base: Config, planner: str) -> None:
     for event_dir in events:
         try:
             _, _, result = asyncio.run(
-                replan(
+                plan_recorded(
                     event_dir, planner, None, base, session=session if planner == "replay" else None
                 )
             )

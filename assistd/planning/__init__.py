@@ -9,7 +9,7 @@
 ``rules``        the deterministic number-block planner (``arith`` evaluates expressions)
 ``replay``       answers from a recorded session
 ``payload``      the model's request: the images and the ID list of one event
-``factory``      the planner a config names; ``replan``: ``assistd plan EVENT_DIR``
+``factory``      the planner a config names
 
 Nothing is imported here, so importing a part does not load the others (httpx, cv2).
 """

@@ -26,7 +26,6 @@ averaged corners with the frame's intrinsics.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -306,9 +305,3 @@ def _intersect(l1: tuple[Matrix, Matrix], l2: tuple[Matrix, Matrix]) -> Matrix |
     s, _ = np.linalg.solve(m, p2 - p1)
     result: Matrix = p1 + s * d1
     return result
-
-
-def rotation_angle_deg(rotation: Matrix) -> float:
-    """The angle of a 3×3 rotation (degrees)."""
-    c = (float(np.trace(rotation[:3, :3])) - 1.0) / 2.0
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))

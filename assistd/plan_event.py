@@ -1,4 +1,4 @@
-"""Re-planning one recorded event (``assistd plan EVENT_DIR``) and the report it prints."""
+"""One recorded event planned again (``assistd plan EVENT_DIR``, ``run --replan``), its report."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def build_planner(kind: str, config: Config, event_dir: Path, session: Path | No
     return planner
 
 
-async def replan(
+async def plan_recorded(
     event_dir: Path,
     kind: str,
     mode: Mode | None,

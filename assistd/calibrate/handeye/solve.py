@@ -37,10 +37,11 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from assistd.calibrate.handeye.marker import project
+from assistd.calibrate.handeye.poses import DUPLICATE_DEG, DUPLICATE_MM
 from assistd.errors import CalibrationError
 from assistd.geometry.kinematics import rigid_inverse as invert
-from assistd.handeye.marker import project, rotation_angle_deg
-from assistd.handeye.poses import DUPLICATE_DEG, DUPLICATE_MM
+from assistd.geometry.kinematics import rotation_between_deg
 from assistd.types import Intrinsics
 
 Matrix = npt.NDArray[np.float64]
@@ -149,7 +150,7 @@ def compare(a: Matrix, b: Matrix) -> tuple[float, float]:
     """Translation (mm) and rotation (deg) between two 4×4 transforms in metres."""
     return (
         float(np.linalg.norm(a[:3, 3] - b[:3, 3])) * 1000.0,
-        rotation_angle_deg(a[:3, :3].T @ b[:3, :3]),
+        rotation_between_deg(a, b),
     )
 
 

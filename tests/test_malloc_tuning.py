@@ -1,4 +1,4 @@
-"""The malloc settings the command line makes (assistd/allocator.py), in fresh interpreters:
+"""The malloc settings the command line makes (assistd/malloc_tuning.py), in fresh interpreters:
 glibc's are per process, so each case runs in a subprocess of its own."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="gl
 PROBE = """
 import ctypes, json, sys
 import numpy as np
-from assistd.allocator import tune_malloc
+from assistd.malloc_tuning import tune_malloc
 
 class MallInfo2(ctypes.Structure):
     _fields_ = [(n, ctypes.c_size_t) for n in (

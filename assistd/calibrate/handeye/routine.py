@@ -5,8 +5,8 @@ target), waits ``settle_s``, reads where it says the TCP is, and the camera take
 ``frames_per_pose`` fresh frames whose marker corners are averaged. A pose whose move fails
 (the firmware refused it, a timeout) or whose marker is not found is dropped and reported,
 and the routine goes on; a pose set left too small, degenerate or corrupted is rejected by
-:func:`~assistd.handeye.solve.check_samples`. After the solve, poses whose residual is far
-above the others' (see :func:`~assistd.handeye.solve.outliers`) are dropped once and the
+:func:`~assistd.calibrate.handeye.solve.check_samples`. After the solve, poses whose residual is far
+above the others' (see :func:`~assistd.calibrate.handeye.solve.outliers`) are dropped once and the
 solve repeated; an RMS residual still above the configured limit fails the calibration.
 """
 
@@ -20,13 +20,9 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.arms.base import Arm, Pose
-from assistd.config import HandEyeConfig
-from assistd.errors import ArmError, CalibrationError
-from assistd.execution.primitives import SafetyViolation
-from assistd.geometry.calibration import Calibration
-from assistd.handeye.camera import Camera
-from assistd.handeye.marker import MarkerDetector, MarkerNotFound, MarkerSpec
-from assistd.handeye.solve import (
+from assistd.calibrate.handeye.camera import Camera
+from assistd.calibrate.handeye.marker import MarkerDetector, MarkerNotFound, MarkerSpec
+from assistd.calibrate.handeye.solve import (
     Sample,
     Solution,
     check_samples,
@@ -34,10 +30,14 @@ from assistd.handeye.solve import (
     outliers,
     solve,
 )
+from assistd.config import HandEyeConfig
+from assistd.errors import ArmError, CalibrationError
+from assistd.execution.primitives import SafetyViolation
+from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 
 Matrix = npt.NDArray[np.float64]
-log = get_logger("assistd.handeye")
+log = get_logger("assistd.calibrate.handeye")
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 A calibration needs frames taken *after* the arm settled, not whatever a stream had queued
 while it moved. :class:`SourceCamera` wraps any :class:`~assistd.sources.base.FrameSource`
 (the live RealSense, a recording) and throws away ``discard`` frames before the ones it
-returns, which flushes the SDK's queue; the simulator has its own (``assistd.handeye.sim``).
+returns, which flushes the SDK's queue; the simulator has its own (:mod:`.sim`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``assistd calibrate``: everything between the config file and the written calibration.
 
 With ``arm.kind = "sim"`` and ``camera.kind = "sim"`` it runs in the simulator
-(:mod:`assistd.handeye.sim`): the emulated arm at ``camera.speed`` times real time, the
+(:mod:`assistd.calibrate.handeye.sim`): the emulated arm at ``camera.speed`` times real time, the
 scene rendered at the calibrated camera pose, which is then the truth the result is compared
 with. With ``mycobot`` and a ``realsense`` (or recording) camera it runs on the robot: the
 arm goes to the observation pose first and returns there at the end; every pose is checked
@@ -17,19 +17,19 @@ from pathlib import Path
 
 from assistd.arms.base import Arm, Pose
 from assistd.arms.mycobot import MyCobotSettings
+from assistd.calibrate.handeye.camera import Camera, SourceCamera
+from assistd.calibrate.handeye.marker import MarkerDetector, MarkerSpec
+from assistd.calibrate.handeye.poses import PosePlan, check_poses, generate_poses, load_poses
+from assistd.calibrate.handeye.result import write_camera_to_base
+from assistd.calibrate.handeye.routine import CalibrationReport, calibrate
+from assistd.calibrate.handeye.verify import VerifyReport, verify
 from assistd.config import Config, SimCamera
 from assistd.errors import ConfigError
 from assistd.execution.primitives import SafetyLimits
 from assistd.geometry.calibration import Calibration, load_calibration
-from assistd.handeye.camera import Camera, SourceCamera
-from assistd.handeye.marker import MarkerDetector, MarkerSpec
-from assistd.handeye.poses import PosePlan, check_poses, generate_poses, load_poses
-from assistd.handeye.result import write_camera_to_base
-from assistd.handeye.routine import CalibrationReport, calibrate
-from assistd.handeye.verify import VerifyReport, verify
 from assistd.logs import get_logger
 
-log = get_logger("assistd.handeye")
+log = get_logger("assistd.calibrate.handeye")
 
 
 @dataclass
@@ -107,7 +107,7 @@ async def run_calibration(
         truth_points = None
         settle_s = h.settle_s
         if simulated:
-            from assistd.handeye.sim import open_sim_rig
+            from assistd.calibrate.handeye.sim import open_sim_rig
 
             assert isinstance(config.camera, SimCamera)
             speed = config.camera.speed

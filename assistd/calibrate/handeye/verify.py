@@ -24,13 +24,13 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.arms.base import Arm, Pose
+from assistd.calibrate.handeye.camera import Camera
+from assistd.calibrate.handeye.marker import MarkerDetector, MarkerNotFound
 from assistd.config import Config
 from assistd.errors import ArmError, CalibrationError
 from assistd.execution.primitives import SafetyLimits
 from assistd.geometry.calibration import Calibration
 from assistd.geometry.kinematics import rigid_inverse as invert
-from assistd.handeye.camera import Camera
-from assistd.handeye.marker import MarkerDetector, MarkerNotFound
 from assistd.logs import get_logger
 from assistd.perception.segmenter import make_segmenter
 from assistd.perception.table_plane import TablePlane
@@ -38,7 +38,7 @@ from assistd.types import Frame
 
 Matrix = npt.NDArray[np.float64]
 Point = tuple[float, float, float]
-log = get_logger("assistd.handeye.verify")
+log = get_logger("assistd.calibrate.handeye.verify")
 
 _MAX_OBJECT_MM = 80.0
 """Taller than this above the table is not a table object (the arm, the marker plate)."""

@@ -25,9 +25,9 @@ import numpy.typing as npt
 
 from assistd.arms.mycobot import MyCobotSettings
 from assistd.arms.sim import SimArm, open_sim_arm
+from assistd.calibrate.handeye.marker import MarkerSpec
 from assistd.config import ArmConfig
 from assistd.geometry.calibration import Calibration
-from assistd.handeye.marker import MarkerSpec
 from assistd.sim.render import NoiseModel, Primitive, TexturedQuad
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
@@ -75,7 +75,7 @@ class MarkerSource:
 
 
 class SceneCamera:
-    """A :class:`~assistd.handeye.camera.Camera` rendering the scene's next frames (in a
+    """A :class:`~assistd.calibrate.handeye.camera.Camera` rendering the scene's next frames (in a
     worker thread, so the loop keeps polling the arm)."""
 
     def __init__(self, scene: SimScene) -> None:

@@ -16,10 +16,10 @@ from datetime import date
 from pathlib import Path
 
 from assistd.arms.base import Pose
+from assistd.calibrate.handeye.routine import CalibrationReport
+from assistd.calibrate.handeye.solve import HAND_EYE_METHODS
 from assistd.errors import ConfigError
 from assistd.geometry.calibration import CameraToBaseFile, FrameNames, Provenance
-from assistd.handeye.routine import CalibrationReport
-from assistd.handeye.solve import HAND_EYE_METHODS
 
 _OPENCV_NAMES = {
     "shah": "cv2.calibrateRobotWorldHandEye (SHAH)",

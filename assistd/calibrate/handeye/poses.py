@@ -27,11 +27,11 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.arms.base import Angles, Pose
+from assistd.calibrate.handeye.marker import MarkerSpec
 from assistd.errors import ArmError, CalibrationError, ConfigError
 from assistd.execution.primitives import SafetyLimits
 from assistd.geometry.calibration import BoxEnvelope, Calibration
 from assistd.geometry.kinematics import inverse_kinematics
-from assistd.handeye.marker import MarkerSpec
 from assistd.types import Intrinsics
 
 Matrix = npt.NDArray[np.float64]
