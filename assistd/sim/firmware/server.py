@@ -203,6 +203,7 @@ class MyCobot280Emulator:
                 if self._disconnect.is_set():
                     self._close_pty()
                     self._disconnected.set()
+                    self._finish_motion()
                     return
                 data = self._wait_for_input()
                 self._serve(data)
@@ -214,6 +215,18 @@ class MyCobot280Emulator:
             raise
         finally:
             self._disconnected.set()
+
+    def _finish_motion(self) -> None:
+        """With the cable pulled the firmware still runs: the arm finishes the move it was
+        given (its snapshot and the world's hooks follow it), then the thread ends."""
+        model = self._model
+        while model.active() and not self._stop.wait(self.config.tick_s):
+            self._switch_clock()
+            model.advance(self._clock())
+            if model.tick_due():
+                self._snapshot = model.snapshot()
+                self._call_tick(self._snapshot)
+        self._snapshot = model.snapshot()
 
     def _wait_for_input(self) -> bytes:
         model = self._model
