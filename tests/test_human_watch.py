@@ -8,9 +8,10 @@ import pytest
 
 from assistd.events.human_watch import HumanWatch, corridor_mask
 from assistd.geometry.calibration import load_default
-from assistd.sim.render import Cylinder
+from assistd.sim.primitives import Cylinder
 from assistd.sim.scenarios import get_scenario
-from assistd.sim.scene import FrameTruth, SimScene
+from assistd.sim.scene import SimScene
+from assistd.sim.scene_truth import FrameTruth
 from assistd.types import Frame
 
 

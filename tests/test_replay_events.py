@@ -14,7 +14,7 @@ from assistd.cli import app
 from assistd.config import Config, SimCamera
 from assistd.loop.pipeline import build_pipeline
 from assistd.sim.export import export_scenario, truth_path
-from assistd.sim.scene import SceneTruth
+from assistd.sim.scene_truth import SceneTruth
 
 runner = CliRunner()
 

@@ -16,16 +16,18 @@ import pytest
 from assistd.arms.base import OBSERVATION_ANGLES
 from assistd.bench.execution import FAST_SETTINGS
 from assistd.config import ArmConfig, SafetyConfig
-from assistd.execution.primitives import MotionConfig, Primitives, SafetyLimits
+from assistd.execution.motion_plan import MotionConfig
+from assistd.execution.primitives import Primitives
+from assistd.execution.safety_limits import SafetyLimits
 from assistd.geometry.calibration import load_default
 from assistd.sim import arm_binding
 from assistd.sim.arm_binding import arm_primitives, bind_arm, open_scene_arm
 from assistd.sim.clock import RateClock, SceneClock
 from assistd.sim.firmware import EmulatorConfig, MyCobot280Emulator, joint_origins
 from assistd.sim.human import Pause
-from assistd.sim.render import NoiseModel
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
+from assistd.sim.sensor_noise import NoiseModel
 from assistd.types import Frame
 
 CAL = load_default()

@@ -13,19 +13,17 @@ import numpy.typing as npt
 import pytest
 
 from assistd.geometry.calibration import Calibration, load_default
-from assistd.sim.human import (
-    PINCH_BELOW_TOP_M,
-    HandPose,
-    Hover,
-    HumanStyle,
-    Move,
-    ViewTest,
-    arm_primitives,
-    plan_human,
-)
-from assistd.sim.render import Box, Cylinder, NoiseModel, Primitive, Renderer, Sphere
-from assistd.sim.scenarios import Scenario, get_scenario
-from assistd.sim.scene import FrameTruth, SimScene, scaled_intrinsics
+from assistd.sim.human import Hover, HumanStyle, Move
+from assistd.sim.human_geometry import PINCH_BELOW_TOP_M, HandPose, arm_primitives
+from assistd.sim.human_plan import plan_human
+from assistd.sim.primitives import Box, Cylinder, Primitive, Sphere
+from assistd.sim.render import Renderer
+from assistd.sim.scenario import Scenario
+from assistd.sim.scenarios import get_scenario
+from assistd.sim.scene import SimScene, scaled_intrinsics
+from assistd.sim.scene_truth import FrameTruth
+from assistd.sim.sensor_noise import NoiseModel
+from assistd.sim.visibility import ViewTest
 from assistd.sim.world import Block, Pose2D, World
 
 Mask = npt.NDArray[np.bool_]

@@ -10,16 +10,10 @@ import numpy.typing as npt
 import pytest
 
 from assistd.geometry.calibration import Calibration, load_default
-from assistd.sim.render import (
-    Box,
-    Cylinder,
-    NoiseModel,
-    Polygon,
-    Renderer,
-    Sphere,
-    glyph_texture,
-)
+from assistd.sim.primitives import Box, Cylinder, Polygon, Sphere
+from assistd.sim.render import Renderer, glyph_texture
 from assistd.sim.scenarios import suite
+from assistd.sim.sensor_noise import NoiseModel
 from assistd.sim.typefaces import BlockPrint, choose_print
 from assistd.sim.world import BLOCK_COLOR, SYMBOLS, Block, Pose2D, World
 from assistd.types import Frame

@@ -8,7 +8,8 @@ import pytest
 from assistd.config import SimCamera
 from assistd.errors import SourceError
 from assistd.geometry.calibration import load_default
-from assistd.sim.render import Cylinder, Renderer
+from assistd.sim.primitives import Cylinder
+from assistd.sim.render import Renderer
 from assistd.sim.render_process import RenderProcess
 from assistd.sim.scenarios import get_scenario
 from assistd.sources.sim import SimSource

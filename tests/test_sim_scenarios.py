@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from assistd.geometry.calibration import Calibration, load_default
-from assistd.sim.scenarios import SUITES, Scenario, generate, get_scenario, suite
+from assistd.sim.scenario import Scenario
+from assistd.sim.scenario_generator import generate
+from assistd.sim.scenarios import SUITES, get_scenario, suite
 from assistd.sim.world import Physics, Pose2D, World, display, from_display
 
 

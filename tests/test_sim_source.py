@@ -17,16 +17,11 @@ from assistd.errors import ConfigError, EndOfStream, RecordingError, SourceError
 from assistd.geometry.calibration import Calibration, load_default
 from assistd.sim.export import export_scenario, load_truth, truth_path
 from assistd.sim.render import DEPTH_SCALE
-from assistd.sim.scenarios import Scenario, get_scenario, suite
-from assistd.sim.scene import (
-    Dropout,
-    ExposureStep,
-    Flicker,
-    SceneEvent,
-    SceneTruth,
-    SimScene,
-    scenario_stream,
-)
+from assistd.sim.scenario import Scenario
+from assistd.sim.scenarios import get_scenario, scenario_stream, suite
+from assistd.sim.scene import SimScene
+from assistd.sim.scene_events import Dropout, ExposureStep, Flicker, SceneEvent
+from assistd.sim.scene_truth import SceneTruth
 from assistd.sim.world import World
 from assistd.sources.base import FrameSource
 from assistd.sources.realsense import RealSenseSource

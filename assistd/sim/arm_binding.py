@@ -37,7 +37,7 @@ from assistd.arms.sim import SimArm, WorldHooks, open_sim_arm
 from assistd.config import ArmConfig
 from assistd.sim.clock import SceneClock
 from assistd.sim.firmware import ArmSnapshot, MyCobot280Emulator
-from assistd.sim.render import BGR, Box, Cylinder, Primitive, Sphere
+from assistd.sim.primitives import BGR, Box, Cylinder, Primitive, Sphere
 from assistd.sim.scene import SimScene
 from assistd.sim.world import World
 

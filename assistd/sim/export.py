@@ -12,7 +12,7 @@ Size. Sensor noise defeats compression: a 640×480 noisy RGB-D frame takes about
 frames: ``scale=0.25`` renders 160×120 directly (intrinsics scaled alike, same geometry) at
 about 1/16 the size; a lower ``fps`` also helps.
 
-Ground truth. The :class:`~assistd.sim.scene.SceneTruth` of the exported frames is returned
+Ground truth. The :class:`~assistd.sim.scene_truth.SceneTruth` of the exported frames is returned
 and written as JSON to :func:`truth_path` (``clip.db3`` → ``clip.truth.json``); read it back
 with :func:`load_truth`.
 """
@@ -28,9 +28,11 @@ from assistd.errors import RecordingError
 from assistd.geometry.calibration import Calibration, load_default
 from assistd.logs import get_logger
 from assistd.sim.human import HumanStyle, Step
-from assistd.sim.render import NoiseModel
 from assistd.sim.scenarios import get_scenario
-from assistd.sim.scene import SceneEvent, SceneTruth, SimScene
+from assistd.sim.scene import SimScene
+from assistd.sim.scene_events import SceneEvent
+from assistd.sim.scene_truth import SceneTruth
+from assistd.sim.sensor_noise import NoiseModel
 from assistd.sources.rs_writer import write_recording
 from assistd.types import Frame
 

@@ -30,7 +30,9 @@ import numpy as np
 from assistd.errors import SourceError
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
-from assistd.sim.render import NoiseModel, Primitive, Renderer, simulated_intrinsics
+from assistd.sim.primitives import Primitive
+from assistd.sim.render import Renderer, simulated_intrinsics
+from assistd.sim.sensor_noise import NoiseModel
 from assistd.sim.world import World
 from assistd.types import Frame, Intrinsics
 

@@ -1,30 +1,11 @@
 """A simulated workspace over time: world, renderer and scripted person, frame by frame.
 
-Frame ``k`` shows simulated time ``k / fps``; the same arguments give the same frames (the
-renderer's noise is seeded per frame number, the person per seed). Frames are rendered in
-order: the person's effect on the world is applied incrementally, so other code — the arm
-emulator's world hooks — may change the world between frames and its changes stay.
-
-Hooks for that other code:
-
-* :attr:`SimScene.lock` (re-entrant) serialises world access: :meth:`SimScene.render` holds
-  it while it advances the person and copies the world, then renders the copy without it.
-  Code on another thread that changes ``scene.world`` should hold it too.
-* :meth:`SimScene.add_primitive_source`: a callable of simulated time returning extra
-  primitives (the robot arm), drawn into the same z-buffer as the scene.
-* :meth:`SimScene.add_before_frame`: a callable of simulated time run (under the lock) before
-  each frame, e.g. to step an arm model on the simulated clock.
-* ``scene.world`` is *replaced* when a continuing scene cuts to its next scenario; read it
-  through the scene, or rebind in a :meth:`SimScene.add_on_new_world` hook.
-
-Scene events (:class:`ExposureStep`, :class:`Flicker`, :class:`Dropout`) are the camera's
-own disturbances, independent of the person: an exposure step that stays, a one- or
-two-frame brightness spike, frames with extra missing depth.
-
-Ground truth: :meth:`SimScene.truth` describes any frame (:class:`FrameTruth`),
-:meth:`SimScene.actions` every gesture planned so far (:class:`ActionTruth`, with the first and
-last frame in which the hand is visible), :meth:`SimScene.truth_range` all of it for a clip
-as a JSON-ready :class:`SceneTruth`.
+Frame ``k`` shows simulated time ``k / fps``; the same arguments give the same frames. Frames
+are rendered in order and the person's effect on the world is applied incrementally, so other
+code (the arm emulator's world hooks, see :meth:`SimScene.add_before_frame` and
+:attr:`SimScene.lock`) may change the world between frames and its changes stay. A continuing
+scene cuts to its next scenario when the person's tail idle ends. The hooks, the camera events
+and the ground truth: docs/simulator.md.
 """
 
 from __future__ import annotations
@@ -32,189 +13,27 @@ from __future__ import annotations
 import bisect
 import math
 import threading
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 
 from assistd.fonts import typeface
 from assistd.geometry.calibration import Calibration, load_default
-from assistd.sim.human import (
-    ActionTruth,
-    HandState,
-    HumanActor,
-    HumanStyle,
-    HumanTimeline,
-    Phase,
-    Step,
-    ViewTest,
-    plan_human,
-    steps_for,
-)
-from assistd.sim.render import NoiseModel, Primitive, Renderer
+from assistd.sim.human import HumanStyle, Step
+from assistd.sim.human_actor import HumanActor
+from assistd.sim.human_plan import plan_human, steps_for
+from assistd.sim.human_timeline import ActionTruth, HandState, HumanTimeline
+from assistd.sim.primitives import Primitive
+from assistd.sim.render import Renderer
 from assistd.sim.render_process import RenderProcess
-from assistd.sim.scenarios import SUITES, Scenario, get_scenario, suite
-from assistd.sim.world import Pose2D, World
+from assistd.sim.scenario import Scenario
+from assistd.sim.scene_events import CameraEvents, SceneEvent, event_json, first_frame_at
+from assistd.sim.scene_truth import FrameTruth, SceneTruth
+from assistd.sim.sensor_noise import NoiseModel
+from assistd.sim.visibility import ViewTest
+from assistd.sim.world import World
 from assistd.types import Frame, Intrinsics
-
-TRUTH_VERSION = 1
-
-# --- camera disturbances --------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class ExposureStep:
-    """From ``at_s`` on, the exposure gain is multiplied by ``gain`` (auto-exposure settling)."""
-
-    at_s: float
-    gain: float = 1.12
-
-
-@dataclass(frozen=True, slots=True)
-class Flicker:
-    """``frames`` frames from ``at_s`` whose brightness is multiplied by ``gain``."""
-
-    at_s: float
-    frames: int = 2
-    gain: float = 1.6
-
-
-@dataclass(frozen=True, slots=True)
-class Dropout:
-    """``frames`` frames from ``at_s`` losing about ``fraction`` of their depth, in blobs."""
-
-    at_s: float
-    frames: int = 1
-    fraction: float = 0.5
-
-
-SceneEvent = ExposureStep | Flicker | Dropout
-
-
-def _event_json(event: SceneEvent) -> dict[str, Any]:
-    return {"kind": type(event).__name__, **asdict(event)}
-
-
-# --- ground truth ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class FrameTruth:
-    """What is true of one frame."""
-
-    frame: int
-    t: float
-    episode: int
-    """Index of the scenario in a continuing scene (0 for the first)."""
-    scenario_id: str
-    hand_visible: bool
-    """Any pixel of the person's hand or arm may be in the image (conservative: False
-    guarantees none is)."""
-    action: int | None
-    """The gesture in progress (hand away from rest), by :attr:`ActionTruth.index`."""
-    phase: Phase
-    carrying: int | None
-    """Id of the block in the hand, lifted off the table."""
-    world_changed: bool
-    """The blocks differ from the previous frame (carried, put down, or a scene cut)."""
-    changes_done: int
-    """World-changing gestures completed (block put down) up to this frame, all episodes."""
-    gain: float
-    """Exposure gain relative to the noise model's (steps and flicker)."""
-    flicker: bool
-    dropout: bool
-    scene_cut: bool
-    """The first frame of a new scenario: the world was replaced, no hand involved."""
-
-
-@dataclass(frozen=True)
-class SceneTruth:
-    """Ground truth of frames ``0 … len(frames) - 1`` of a scene (JSON round-trip)."""
-
-    fps: int
-    seed: int
-    width: int
-    height: int
-    scenarios: list[tuple[str, int]]
-    """(scenario id, first frame) per episode."""
-    events: list[dict[str, Any]]
-    actions: list[ActionTruth]
-    frames: list[FrameTruth]
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "version": TRUTH_VERSION,
-            "fps": self.fps,
-            "seed": self.seed,
-            "width": self.width,
-            "height": self.height,
-            "n_frames": len(self.frames),
-            "scenarios": [{"id": sid, "start_frame": k} for sid, k in self.scenarios],
-            "events": self.events,
-            "actions": [asdict(a) for a in self.actions],
-            "frames": [asdict(f) for f in self.frames],
-        }
-
-    @classmethod
-    def from_json(cls, data: dict[str, Any]) -> SceneTruth:
-        if data.get("version") != TRUTH_VERSION:
-            raise ValueError(f"truth version {data.get('version')!r}, expected {TRUTH_VERSION}")
-        return cls(
-            fps=int(data["fps"]),
-            seed=int(data["seed"]),
-            width=int(data["width"]),
-            height=int(data["height"]),
-            scenarios=[(str(s["id"]), int(s["start_frame"])) for s in data["scenarios"]],
-            events=list(data["events"]),
-            actions=[_action_from_json(a) for a in data["actions"]],
-            frames=[FrameTruth(**f) for f in data["frames"]],
-        )
-
-
-def _action_from_json(data: dict[str, Any]) -> ActionTruth:
-    fields = dict(data)
-    for key in ("pick", "target", "placed"):
-        if fields.get(key) is not None:
-            fields[key] = Pose2D(**fields[key])
-    if fields.get("hold") is not None:
-        fields["hold"] = tuple(fields["hold"])
-    return ActionTruth(**fields)
-
-
-# --- scenario sequences ---------------------------------------------------------------------
-
-
-def scenario_stream(
-    name: str, seed: int = 0, calibration: Calibration | None = None
-) -> Iterator[Scenario]:
-    """Scenarios for a scene that goes on: ``name`` first, then its suite forever.
-
-    ``name`` is a scenario id (``demo``, ``sim40-07-sub-solvable``), or a suite name
-    (``sim40``, ``smoke``), in which case the seed also picks the first scenario. The suite,
-    the one ``name`` is or whose prefix it has (``sim40`` otherwise), is cycled in seeded
-    random order, never the same scenario twice in a row.
-    """
-    cal = calibration or load_default()
-    prefix = name.split("-", 1)[0]
-    suite_name = name if name in SUITES else prefix if prefix in SUITES else "sim40"
-    members = suite(suite_name, cal)
-    last: str | None = None
-    if not (name in SUITES and all(sc.id != name for sc in members)):
-        first = get_scenario(name, cal)
-        yield first
-        last = first.id
-    rng = np.random.default_rng([seed, 74])
-    while True:
-        order = [members[int(i)] for i in rng.permutation(len(members))]
-        if len(order) > 1 and order[0].id == last:
-            order = order[1:] + order[:1]
-        yield from order
-        last = order[-1].id
-
-
-# --- the scene ------------------------------------------------------------------------------
 
 
 @dataclass(slots=True)
@@ -269,7 +88,7 @@ class SimScene:
         previous one's tail idle, with the default script. ``scale`` renders smaller frames
         (intrinsics scaled alike); ignored when a ``renderer`` is given. Each scenario's
         blocks are printed in its own seeded print; ``block_font`` (a face name, see
-        :func:`~assistd.sim.typefaces.names`) forces the face for all of them."""
+        :func:`~assistd.fonts.names`) forces the face for all of them."""
         if fps <= 0:
             raise ValueError(f"fps must be positive (got {fps})")
         if block_font is not None:
@@ -300,9 +119,7 @@ class SimScene:
         self._actor = HumanActor(self._episodes[0].timeline)
         self._missed: list[int] = []
         self._last_frame = -1
-        self._gain_steps = sorted(
-            (self._frame_at(e.at_s), e.gain) for e in self.events if isinstance(e, ExposureStep)
-        )
+        self._camera = CameraEvents(self.events, fps, seed)
 
     # --- hooks --------------------------------------------------------------------------
 
@@ -384,7 +201,7 @@ class SimScene:
             for source in self._primitive_sources:
                 prims.extend(source(t))
             world = _snapshot(self._world)
-        gain, _flicker = self._gain(frame)
+        gain, _flicker = self._camera.gain(frame)
         base_gain = self.renderer.noise.gain
         out = self.renderer.render(
             world,
@@ -393,9 +210,15 @@ class SimScene:
             timestamp=t,
             gain=None if gain == 1.0 else base_gain * gain,
         )
-        fraction = self._dropout(frame)
+        fraction = self._camera.dropout(frame)
         if fraction > 0:
-            np.copyto(out.depth, np.uint16(0), where=self._dropout_mask(frame, fraction))
+            np.copyto(
+                out.depth,
+                np.uint16(0),
+                where=self._camera.dropout_mask(
+                    frame, fraction, self.intrinsics.width, self.intrinsics.height
+                ),
+            )
         return replace(out, device_time_ms=t * 1000.0)
 
     def _advance_to(self, frame: int) -> None:
@@ -423,7 +246,7 @@ class SimScene:
 
     def _frame_at(self, t: float) -> int:
         """The first frame at or after simulated time ``t``."""
-        return max(0, math.ceil(t * self.fps - 1e-9))
+        return first_frame_at(t, self.fps)
 
     def _plan_episode(
         self, scenario: Scenario, steps: Sequence[Step] | None, start_frame: int
@@ -486,39 +309,6 @@ class SimScene:
         # The last scenario stays on after its end: the hand never returns.
         return self._episodes[max(bisect.bisect_right(starts, frame) - 1, 0)]
 
-    # --- camera disturbances ------------------------------------------------------------
-
-    def _gain(self, frame: int) -> tuple[float, bool]:
-        gain = 1.0
-        for k, g in self._gain_steps:
-            if frame >= k:
-                gain *= g
-        flicker = False
-        for e in self.events:
-            if isinstance(e, Flicker) and 0 <= frame - self._frame_at(e.at_s) < e.frames:
-                gain *= e.gain
-                flicker = True
-        return gain, flicker
-
-    def _dropout(self, frame: int) -> float:
-        fraction = 0.0
-        for e in self.events:
-            if isinstance(e, Dropout) and 0 <= frame - self._frame_at(e.at_s) < e.frames:
-                fraction = max(fraction, e.fraction)
-        return fraction
-
-    def _dropout_mask(self, frame: int, fraction: float) -> np.ndarray[Any, np.dtype[np.bool_]]:
-        """Blob-shaped holes covering about ``fraction`` of the image (an IR-dark frame)."""
-        k = self.intrinsics
-        rng = np.random.default_rng([self.seed, 75, frame])
-        coarse = rng.standard_normal((6, 8)).astype(np.float32)
-        smooth = cv2.resize(coarse, (k.width, k.height), interpolation=cv2.INTER_CUBIC)
-        if fraction >= 1.0:
-            return np.ones((k.height, k.width), np.bool_)
-        threshold = float(np.quantile(smooth, fraction))
-        mask: np.ndarray[Any, np.dtype[np.bool_]] = smooth < threshold
-        return mask
-
     # --- ground truth -------------------------------------------------------------------
 
     def truth(self, frame: int) -> FrameTruth:
@@ -536,7 +326,7 @@ class SimScene:
             for a in e.actions
             if a.world_changed and a.release_t is not None and a.release_t <= t
         )
-        gain, flicker = self._gain(frame)
+        gain, flicker = self._camera.gain(frame)
         return FrameTruth(
             frame=frame,
             t=t,
@@ -550,7 +340,7 @@ class SimScene:
             changes_done=done,
             gain=gain,
             flicker=flicker,
-            dropout=self._dropout(frame) > 0,
+            dropout=self._camera.dropout(frame) > 0,
             scene_cut=cut,
         )
 
@@ -580,7 +370,7 @@ class SimScene:
             scenarios=[
                 (e.scenario.id, e.start_frame) for e in self._episodes if e.start_frame < n_frames
             ],
-            events=[_event_json(e) for e in self.events],
+            events=[event_json(e) for e in self.events],
             actions=[a for a in self.actions() if a.start_t < end_t],
             frames=frames,
         )

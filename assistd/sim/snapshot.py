@@ -15,8 +15,9 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.geometry.calibration import Calibration, load_default
-from assistd.sim.render import NoiseModel, Renderer
+from assistd.sim.render import Renderer
 from assistd.sim.scenarios import get_scenario
+from assistd.sim.sensor_noise import NoiseModel
 from assistd.sim.world import display
 from assistd.types import Frame
 

@@ -1,27 +1,11 @@
 """The simulated tabletop: a table plane, number blocks, a candidate tray and a work area.
 
-Everything is metric in the robot base frame (x, y on the table, z up, metres, radians).
-
-Symbols. A block carries one symbol of ``0-9 + - × ÷ =``. Internally the ASCII names
-``"0"``–``"9"``, ``"+"``, ``"-"``, ``"*"`` (×), ``"/"`` (÷) and ``"="`` are used, so an
-expression's string is plain arithmetic; :data:`DISPLAY` maps them to what is printed on the
-block and :func:`from_display` maps printed / typed forms (``×``, ``x``, ``÷``, ``:``, ``−``)
-back.
-
-Yaw. A block's ``yaw`` is the direction, about +z from base +x, in which its printed symbol
-*reads* (the glyph's left→right). The glyph's up is that direction turned +90°. A symbol is
-upright in the camera image when its yaw points image-right (see
-:meth:`~assistd.geometry.calibration.Calibration.image_axes_on_table`).
-
-Print. How the symbols are printed (face, size, the forms of × ÷ −) is the world's
-:attr:`World.block_print`, one for all its blocks: a scenario's is chosen from the scenario's
-seed (:meth:`~assistd.sim.scenarios.Scenario.initial_world`), and the renderer draws with it.
-
-Arm hooks. The arm emulator tells the world about its gripper's tool point (the midpoint
-between the fingertips, base frame) through :meth:`World.gripper_close`,
-:meth:`World.gripper_moved` and :meth:`World.gripper_open`: closing within tolerance over a
-block grasps it, moving carries it, opening drops it on the table with placement noise, and
-fingers or a carried block lowered into a neighbour push it aside (when enabled).
+Metric in the robot base frame (x, y on the table, z up; metres, radians). Blocks carry the
+internal ASCII symbols of ``0-9 + - × ÷ =`` (:data:`DISPLAY` maps them to print), a block's
+``yaw`` is the direction its symbol reads, and the arm emulator grasps, carries and drops
+blocks through the ``gripper_*`` hooks. The conventions in full: docs/simulator.md. Over 400
+lines because :class:`World` is one class: its arm hooks (grasp, carry, push, settle) act on
+the same blocks and held state as the rest of it.
 """
 
 from __future__ import annotations
@@ -34,7 +18,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from assistd.geometry.calibration import Calibration, Rect
+from assistd.geometry.calibration import Calibration
+from assistd.geometry.calibration_schema import Rect
+from assistd.sim.footprints import rect_corners, separation
 from assistd.sim.typefaces import BlockPrint
 
 FloatArray = npt.NDArray[np.float64]
@@ -112,7 +98,7 @@ class Block:
 
     def footprint(self, grow: float = 0.0) -> FloatArray:
         """The 4 footprint corners (4×2, counter-clockwise from above), grown by ``grow``."""
-        return _rect_corners(self.x, self.y, self.yaw, self.size + 2 * grow, self.size + 2 * grow)
+        return rect_corners(self.x, self.y, self.yaw, self.size + 2 * grow, self.size + 2 * grow)
 
     def corners(self) -> FloatArray:
         """8×3: the bottom face's corners then the top face's, each counter-clockwise."""
@@ -263,7 +249,7 @@ class World:
         pairs = []
         for i, a in enumerate(rest):
             for b in rest[i + 1 :]:
-                mtv = _separation(a.footprint(), b.footprint())
+                mtv = separation(a.footprint(), b.footprint())
                 if mtv is not None and float(np.linalg.norm(mtv)) > tolerance:
                     pairs.append((a.id, b.id))
         return pairs
@@ -361,7 +347,7 @@ class World:
         c, s = math.cos(yaw), math.sin(yaw)
         half = opening_m / 2 + thick / 2
         return [
-            _rect_corners(tool[0] + sign * half * c, tool[1] + sign * half * s, yaw, thick, wide)
+            rect_corners(tool[0] + sign * half * c, tool[1] + sign * half * s, yaw, thick, wide)
             for sign in (-1.0, 1.0)
         ]
 
@@ -379,7 +365,7 @@ class World:
                         continue
                     if self._held is not None and block.id == self._held.block_id:
                         continue
-                    mtv = _separation(block.footprint(), shape)
+                    mtv = separation(block.footprint(), shape)
                     if mtv is None:
                         continue
                     block.x += float(mtv[0]) * 1.001
@@ -395,7 +381,7 @@ class World:
             hits = [o for o in self._resting_others(block) if _overlaps(block, o)]
             if not hits:
                 return
-            mtv = _separation(block.footprint(), hits[0].footprint())
+            mtv = separation(block.footprint(), hits[0].footprint())
             if mtv is not None:
                 block.x += float(mtv[0]) * 1.001
                 block.y += float(mtv[1]) * 1.001
@@ -419,25 +405,6 @@ class World:
         return world
 
 
-# --- 2-D geometry -------------------------------------------------------------------------
-
-
-def _rect_corners(x: float, y: float, yaw: float, length: float, width: float) -> FloatArray:
-    """Corners of a rectangle ``length`` along ``yaw`` and ``width`` across, CCW from above."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    along = np.array([c, s]) * (length / 2)
-    across = np.array([-s, c]) * (width / 2)
-    centre = np.array([x, y])
-    return np.array(
-        [
-            centre - along - across,
-            centre + along - across,
-            centre + along + across,
-            centre - along + across,
-        ]
-    )
-
-
 def _inside_rect(block: Block, x: float, y: float, margin: float) -> bool:
     right, up = block.axes()
     d = np.array([x - block.x, y - block.y])
@@ -448,27 +415,4 @@ def _inside_rect(block: Block, x: float, y: float, margin: float) -> bool:
 def _overlaps(a: Block, b: Block) -> bool:
     if math.hypot(a.x - b.x, a.y - b.y) > (a.size + b.size) * 0.7072:
         return False  # circumscribed circles apart: the cheap common case
-    return _separation(a.footprint(), b.footprint()) is not None
-
-
-def _separation(a: FloatArray, b: FloatArray) -> FloatArray | None:
-    """Minimum translation that moves convex polygon ``a`` out of ``b`` (None if disjoint).
-
-    Separating-axis test over both polygons' edge normals.
-    """
-    best: FloatArray | None = None
-    best_depth = math.inf
-    for poly in (a, b):
-        edges = np.roll(poly, -1, axis=0) - poly
-        normals = np.column_stack((edges[:, 1], -edges[:, 0]))
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        for n in normals:
-            pa, pb = a @ n, b @ n
-            forward = float(pb.max() - pa.min())  # move a along +n by this much
-            backward = float(pa.max() - pb.min())  # or along -n by this much
-            if forward <= 0 or backward <= 0:
-                return None  # a separating axis: no overlap
-            depth, sign = (forward, 1.0) if forward <= backward else (backward, -1.0)
-            if depth < best_depth:
-                best_depth, best = depth, n * depth * sign
-    return best
+    return separation(a.footprint(), b.footprint()) is not None

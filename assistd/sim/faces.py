@@ -1,0 +1,80 @@
+"""Primitives as the renderer fills them: convex planar faces with outward normals.
+
+A box is its six quads, a cylinder a prism of ``sides`` quads with two caps; the renderer
+culls back faces and rasterises the rest (see :mod:`assistd.sim.render`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from assistd.sim.primitives import Box, Cylinder
+
+FloatArray = npt.NDArray[np.float64]
+
+Face = tuple[FloatArray, FloatArray]
+"""Vertices (N×3, base frame) and the outward unit normal."""
+
+
+def box_faces(box: Box) -> list[Face]:
+    if box.rotation is not None:
+        axes = np.asarray(box.rotation, dtype=np.float64)
+    else:
+        c, s = math.cos(box.yaw), math.sin(box.yaw)
+        axes = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    half = np.asarray(box.size, dtype=np.float64) / 2
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    corners = np.asarray(box.centre) + (signs * half) @ axes.T
+    # Corner index bits: 4 = +x, 2 = +y, 1 = +z (in the box's own axes).
+    quads = [
+        ((0, 1, 3, 2), -axes[:, 0]),
+        ((4, 5, 7, 6), axes[:, 0]),
+        ((0, 1, 5, 4), -axes[:, 1]),
+        ((2, 3, 7, 6), axes[:, 1]),
+        ((0, 2, 6, 4), -axes[:, 2]),
+        ((1, 3, 7, 5), axes[:, 2]),
+    ]
+    return [(corners[list(q)], n) for q, n in quads]
+
+
+def cylinder_faces(cyl: Cylinder) -> list[Face]:
+    p0, p1 = np.asarray(cyl.p0, dtype=np.float64), np.asarray(cyl.p1, dtype=np.float64)
+    axis = p1 - p0
+    length = float(np.linalg.norm(axis))
+    if length < 1e-9:
+        return []
+    axis /= length
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    n = max(cyl.sides, 3)
+    theta = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = cyl.radius * (np.outer(np.cos(theta), e1) + np.outer(np.sin(theta), e2))
+    mid = theta + np.pi / n
+    radial = np.outer(np.cos(mid), e1) + np.outer(np.sin(mid), e2)
+    bottom, top = p0 + ring, p1 + ring
+    faces: list[Face] = [
+        (np.array([bottom[i], bottom[(i + 1) % n], top[(i + 1) % n], top[i]]), radial[i])
+        for i in range(n)
+    ]
+    faces.append((bottom, -axis))
+    faces.append((top, axis))
+    return faces
+
+
+def newell_normal(verts: FloatArray) -> FloatArray:
+    """Unit normal of a planar polygon, right-handed in the vertex order."""
+    nxt = np.roll(verts, -1, axis=0)
+    n = np.array(
+        [
+            np.sum((verts[:, 1] - nxt[:, 1]) * (verts[:, 2] + nxt[:, 2])),
+            np.sum((verts[:, 2] - nxt[:, 2]) * (verts[:, 0] + nxt[:, 0])),
+            np.sum((verts[:, 0] - nxt[:, 0]) * (verts[:, 1] + nxt[:, 1])),
+        ]
+    )
+    norm = float(np.linalg.norm(n))
+    return n / norm if norm > 0 else n
