@@ -24,10 +24,12 @@ import pytest
 
 from assistd.calibrate.handeye.marker import MarkerDetector, MarkerSpec, _undistort_maps, project
 from assistd.config import Config, RecordingCamera
-from assistd.geometry.calibration import IntrinsicsFile, load_default
+from assistd.geometry.calibration import load_default
+from assistd.geometry.calibration_schema import IntrinsicsFile
 from assistd.session.event_dir import read_event_dir, write_event_dir
-from assistd.sources.realsense import RealSenseSource, from_rs_intrinsics
+from assistd.sources.realsense import RealSenseSource
 from assistd.sources.rs_sdk import rs
+from assistd.sources.rs_stream import from_rs_intrinsics
 from assistd.sources.rs_writer import write_recording
 from assistd.types import DISTORTION_MODELS, DistortionModel, Frame, Intrinsics
 from tests.fake_vlm import make_request

@@ -34,12 +34,12 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from assistd.arms.mycobot import _bounded
+from assistd.arms.serial_worker import bounded
 from assistd.arms.sim import SimArm
 from assistd.cli import app
 from assistd.config import SimCamera, SupervisorConfig, load_config
 from assistd.errors import CameraError, RecordingError
-from assistd.execution.primitives import ClearanceGuard
+from assistd.execution.clearance_guard import ClearanceGuard
 from assistd.geometry.calibration import Calibration, load_calibration
 from assistd.loop.pipeline import Pipeline
 from assistd.loop.supervisor import Stage, Supervisor
@@ -437,7 +437,7 @@ async def test_a_serial_call_that_ends_as_it_is_cancelled_is_still_cancelled() -
     # of cancellation; the driver's poll loop then carried on moving the arm.
     loop = asyncio.get_running_loop()
     future: asyncio.Future[int] = loop.create_future()
-    task = asyncio.ensure_future(_bounded(future, 5.0))
+    task = asyncio.ensure_future(bounded(future, 5.0))
     await asyncio.sleep(0)
     future.set_result(42)
     task.cancel()

@@ -35,18 +35,15 @@ from assistd.arm_command import (
 from assistd.arms.base import OBSERVATION_ANGLES, Pose
 from assistd.arms.dry_run import OBSERVATION_POSE, DryRunArm
 from assistd.arms.factory import open_arm
-from assistd.arms.mycobot import MyCobotArm, MyCobotSettings, _pymycobot, wire_value
+from assistd.arms.mycobot import MyCobotArm, MyCobotSettings
+from assistd.arms.pymycobot_workarounds import import_pymycobot, wire_value
 from assistd.arms.sim import SimArm, WorldHooks, open_sim_arm
 from assistd.config import ArmConfig, CalibrationConfig, Config, SafetyConfig
 from assistd.errors import ArmError
-from assistd.execution.primitives import (
-    GraspFailed,
-    MotionConfig,
-    Primitives,
-    SafetyLimits,
-    SafetyViolation,
-    WorkspaceOccupied,
-)
+from assistd.execution.clearance_guard import WorkspaceOccupied
+from assistd.execution.motion_plan import MotionConfig
+from assistd.execution.primitives import GraspFailed, Primitives
+from assistd.execution.safety_limits import SafetyLimits, SafetyViolation
 from assistd.geometry.calibration import DEFAULT_DIR, load_default
 from assistd.sim.firmware import (
     Cmd,
@@ -189,7 +186,7 @@ def assert_flange_target(frame: ReceivedFrame, x: float, y: float, tcp_z: float)
 
 
 def test_wire_values_survive_pymycobots_truncating_conversion() -> None:
-    robot_class, _ = _pymycobot()
+    robot_class, _ = import_pymycobot()
     rng = np.random.default_rng(3)
     for v in [*rng.uniform(-300, 300, 2000), 0.0, 180.0, -180.0, 12.3, -0.05]:
         assert robot_class._coord2int(None, wire_value(v, 10)) == round(v * 10)

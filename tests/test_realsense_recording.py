@@ -15,8 +15,9 @@ from structlog.testing import capture_logs
 
 from assistd.config import Backoff, RealSenseCamera, RecordingCamera
 from assistd.errors import CameraError, EndOfStream, RecordingError, SourceError
-from assistd.sources import realsense
-from assistd.sources.realsense import RealSenseSource, record_live
+from assistd.sources import rs_live, rs_playback
+from assistd.sources.realsense import RealSenseSource
+from assistd.sources.rs_live import record_live
 from assistd.sources.rs_sdk import rs
 from assistd.sources.rs_writer import write_recording
 from assistd.types import Frame
@@ -316,11 +317,11 @@ async def test_live_camera_loss_reconnects_with_backoff(
         opens.append("open")
         if len(opens) in (2, 3):
             raise CameraError("no RealSense camera found")
-        stream = realsense._open_recording(RecordingCamera(path=recording, real_time=False))
+        stream = rs_playback.open_recording(RecordingCamera(path=recording, real_time=False))
         return dataclasses.replace(stream, playback=None, serial="FAKE42")
 
-    monkeypatch.setattr(realsense, "_open_live", open_live)
-    monkeypatch.setattr(realsense, "_device_present", lambda serial: False)
+    monkeypatch.setattr(rs_live, "open_live", open_live)
+    monkeypatch.setattr(rs_live, "device_present", lambda serial: False)
     backoff = Backoff(initial_s=0.01, factor=3.0, max_s=1.0)
     source = RealSenseSource(RealSenseCamera(frame_timeout_s=0.2, reconnect=backoff))
     with capture_logs() as logs:
@@ -360,10 +361,10 @@ async def test_live_device_error_reconnects(
     def open_live(_config: RealSenseCamera) -> object:
         nonlocal opens
         opens += 1
-        stream = realsense._open_recording(RecordingCamera(path=recording, real_time=False))
+        stream = rs_playback.open_recording(RecordingCamera(path=recording, real_time=False))
         return dataclasses.replace(stream, pipeline=FailingPipeline(stream.pipeline))
 
-    monkeypatch.setattr(realsense, "_open_live", open_live)
+    monkeypatch.setattr(rs_live, "open_live", open_live)
     source = RealSenseSource(RealSenseCamera(reconnect=Backoff(initial_s=0.01)))
     with capture_logs() as logs:
         await source.start()

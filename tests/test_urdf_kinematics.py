@@ -58,7 +58,7 @@ from numpy.typing import NDArray
 
 from assistd.arms.base import OBSERVATION_ANGLES
 from assistd.arms.mycobot import MyCobotSettings
-from assistd.execution.primitives import MotionConfig
+from assistd.execution.motion_plan import MotionConfig
 from assistd.geometry.calibration import load_default
 from assistd.geometry.kinematics import (
     JOINT_MAX_DEG,

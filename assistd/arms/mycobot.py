@@ -1,61 +1,25 @@
 """``arm.kind = "mycobot"`` (and ``"sim"``): the myCobot 280 through ``pymycobot.MyCobot280``.
 
-What pymycobot 4.0.7 does, and what this class does about it:
-
-* Every call blocks (write, then a wait for the reply, three tries). Its wait is fixed at
-  0.5 s (``pymycobot.common.read``: the constructor's ``timeout`` is only the serial port's
-  per-byte timeout), so ``arm.reply_timeout_s`` is handed to it on each read instead
-  (:func:`_honour_reply_timeout`). All calls run on one dedicated daemon thread
-  (:class:`SerialWorker`), in the order the event loop issued them, behind an asyncio lock,
-  so the loop never stalls and two commands never interleave on the wire. Each call is also
-  bounded on the loop side, in case the port wedges.
-* A call that got no reply returns ``-1`` instead of raising: every ``-1`` becomes an
-  :class:`ArmError` naming the command and ``arm.reply_timeout_s``. A port that vanishes
-  raises ``serial.SerialException`` mid-call and ``termios.error`` (EIO, neither an OSError
-  nor a SerialException) afterwards; both, and OSError, become ArmError (``raise … from``).
-* A reading no 280 can give (a joint past its limits by more than
-  ``MyCobotSettings.reading_margin``, a flange outside the arm's reach, a gripper value
-  outside 0–100, not six numbers: a garbled frame, a confused firmware) is a bad reply: it is
-  asked for again, and after three in a row it is an ArmError naming the value.
-* Movement calls return before the motion ends, and a reply can arrive so late that a later
-  call of the same command reads it. Arrival is therefore confirmed by polling the position
-  (``get_coords``/``get_angles``) until several consecutive readings are within tolerance of
-  the target, never by trusting one reply; a target the firmware refuses (no IK solution,
-  joint limit) is caught by its error code as soon as the arm stands still short of it.
-* Speeds must be Python ints 1–100 and coordinates a list; pymycobot truncates (``int(v*10)``)
-  rather than rounds, so values are pre-rounded to the wire's resolution.
-* The constructor sleeps 1.5 s and may add a root logging handler; the handler is removed.
-
-Any failure of a command is followed by a best-effort ``stop`` (the arm may be moving), so a
-serial error never leaves the arm running. The firmware reports the flange; the configured tool
-offset turns it into the TCP the :class:`~assistd.arms.base.Arm` protocol speaks.
+:class:`MyCobotArm` speaks the :class:`~assistd.arms.base.Arm` protocol: every call on one serial
+worker thread, every failure an :class:`ArmError` after a best-effort stop, arrival confirmed by
+polling the position. What pymycobot does and what the driver does about it: docs/mycobot.md.
+Over 400 lines because it is one class: the protocol's commands share one connection, one lock
+and one error path, which a split would scatter.
 """
 
 from __future__ import annotations
 
 import asyncio
-import functools
-import inspect
 import logging
 import math
 import operator
-import queue
-import termios
-import threading
-import warnings
 from collections.abc import Awaitable, Callable, Sequence
-from concurrent.futures import Executor, Future
-from typing import Any, Literal, ParamSpec, SupportsIndex, TypeVar
+from typing import Any, Literal, SupportsIndex, TypeVar
 
 import numpy as np
-import serial
 from pydantic import BaseModel, ConfigDict, Field
 
 from assistd.arms.base import (
-    FLANGE_MAX,
-    FLANGE_MIN,
-    GRIPPER_MAX,
-    GRIPPER_MIN,
     OBSERVATION_ANGLES,
     Angles,
     ArmStatus,
@@ -64,6 +28,23 @@ from assistd.arms.base import (
     gripper_value,
     wrap_deg,
 )
+from assistd.arms.mycobot_replies import (
+    FIRMWARE_ERRORS,
+    BadReply,
+    Six,
+    flange_reading,
+    gripper_reading,
+    joint_reading,
+)
+from assistd.arms.pymycobot_workarounds import (
+    MAX_BYTE_TIMEOUT_S,
+    SERIAL_ERRORS,
+    TRIES,
+    honour_reply_timeout,
+    import_pymycobot,
+    wire_value,
+)
+from assistd.arms.serial_worker import SerialWorker, bounded
 from assistd.config import ArmConfig
 from assistd.errors import ArmError
 from assistd.geometry.kinematics import JOINT_MAX_DEG, JOINT_MIN_DEG
@@ -71,35 +52,7 @@ from assistd.logs import get_logger
 
 log = get_logger("assistd.arm")
 
-P = ParamSpec("P")
-T = TypeVar("T")
 R = TypeVar("R")
-
-Six = tuple[float, float, float, float, float, float]
-
-# What a vanished or broken port raises inside pymycobot (see the module docstring).
-SERIAL_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, termios.error, OSError)
-
-TRIES = 3
-"""pymycobot sends a command that got no reply three times; a bad reading is asked for as
-often."""
-MAX_BYTE_TIMEOUT_S = 0.1
-"""pymycobot's per-byte serial timeout: its reply wait overshoots by up to this much."""
-_COORD_NAMES = ("x", "y", "z", "rx", "ry", "rz")
-
-
-class BadReply(ArmError):
-    """A reply no myCobot 280 can give (garbled, out of range): worth asking again."""
-
-
-# get_error_information codes of the 280 firmware (Elephant's MyCobot280 docs).
-_FIRMWARE_ERRORS = {
-    32: "no inverse-kinematics solution for the target",
-    33: "a linear move has no adjacent solution (the line leaves the reachable space)",
-    34: "velocity fusion error",
-    35: "no adjacent solution for the joint-space move",
-    36: "no adjacent solution for the linear move",
-}
 
 
 class MyCobotSettings(BaseModel):
@@ -139,203 +92,6 @@ class MyCobotSettings(BaseModel):
     gripper_value_tolerance: int = Field(default=5, ge=0, le=100)
     """A partial open (``open_gripper(width_mm=…)``) reads at most this below its target."""
     close_timeout_s: float = Field(default=2.0, gt=0)
-
-
-@functools.cache
-def _pymycobot() -> tuple[Any, type[Exception]]:
-    """``MyCobot280`` and its argument-check exception, imported once on first connect.
-
-    pymycobot is an optional extra. Its package ``__init__`` calls the deprecated
-    ``locale.getdefaultlocale()`` on Python 3.11+; the warning is silenced for the import only
-    (on the loop thread: ``warnings.catch_warnings`` is not thread-safe)."""
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            from pymycobot import MyCobot280
-            from pymycobot.error import MyCobot280DataException
-    except ImportError as exc:
-        raise ArmError(
-            "pymycobot is not installed: pip install 'assistd[mycobot]' (pymycobot 4.0.x)"
-        ) from exc
-    exc_type: type[Exception] = MyCobot280DataException
-    return MyCobot280, exc_type
-
-
-def wire_value(value: float, scale: int) -> float:
-    """``value`` rounded to the wire's resolution (1/scale), nudged so that pymycobot's
-    truncating ``int(v * scale)`` yields exactly the rounded integer."""
-    k = round(value * scale)
-    out = k / scale
-    while int(out * scale) != k:
-        out = math.nextafter(out, math.copysign(math.inf, k))
-    return out
-
-
-class SerialWorker(Executor):
-    """A single daemon thread that runs submitted calls one at a time, in order.
-
-    Not a ThreadPoolExecutor: its workers are joined at interpreter exit, so one serial call
-    wedged in the kernel would hang the daemon's shutdown; a daemon thread cannot.
-    """
-
-    def __init__(self, name: str) -> None:
-        self._queue: queue.SimpleQueue[
-            tuple[Future[Any], Callable[..., Any], tuple[Any, ...], dict[str, Any]] | None
-        ] = queue.SimpleQueue()
-        self._lock = threading.Lock()
-        self._shut = False
-        self.finished: Future[None] = Future()
-        """Done once the thread has left its loop (after shutdown and the call in flight)."""
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
-
-    def submit(self, fn: Callable[P, T], /, *args: P.args, **kwargs: P.kwargs) -> Future[T]:
-        with self._lock:
-            if self._shut:
-                raise RuntimeError("the serial worker is shut down")
-            future: Future[T] = Future()
-            self._queue.put((future, fn, args, kwargs))
-            return future
-
-    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
-        with self._lock:
-            if not self._shut:
-                self._shut = True
-                if cancel_futures:
-                    self._cancel_queued()
-                self._queue.put(None)
-        if wait:
-            self._thread.join()
-
-    @property
-    def alive(self) -> bool:
-        return self._thread.is_alive()
-
-    def _cancel_queued(self) -> None:
-        while True:
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                return
-            if item is not None:
-                item[0].cancel()
-
-    def _run(self) -> None:
-        try:
-            self._serve()
-        finally:
-            self.finished.set_result(None)
-
-    def _serve(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            future, fn, args, kwargs = item
-            if not future.set_running_or_notify_cancel():
-                continue  # cancelled while queued: the caller gave up on it
-            try:
-                result = fn(*args, **kwargs)
-            except BaseException as exc:
-                future.set_exception(exc)
-            else:
-                future.set_result(result)
-
-
-async def _bounded(future: asyncio.Future[T], timeout: float) -> T:
-    """``asyncio.wait_for(future, timeout)`` without its Python < 3.12 flaw: a cancellation
-    that arrives just as the call finishes is swallowed there (the result is returned), and a
-    shutdown would leave the motion's poll loop running. ``asyncio.wait`` never swallows it."""
-    try:
-        done, _ = await asyncio.wait({future}, timeout=timeout)
-    except asyncio.CancelledError:
-        future.cancel()
-        raise
-    if not done:
-        future.cancel()
-        raise asyncio.TimeoutError
-    return future.result()
-
-
-def _six(value: Any) -> Six:
-    """A reading of six numbers, or BadReply (pymycobot returns [] or junk on a bad frame)."""
-    if not (isinstance(value, list | tuple) and len(value) == 6):
-        raise BadReply(f"{value!r} is not six values")
-    try:
-        floats = [float(v) for v in value]
-    except (TypeError, ValueError):
-        raise BadReply(f"{value!r} is not six numbers") from None
-    return (floats[0], floats[1], floats[2], floats[3], floats[4], floats[5])
-
-
-def _check_range(
-    values: Six, low: Six, high: Six, margin: float, names: Sequence[str], units: Sequence[str]
-) -> None:
-    """BadReply naming the first value more than ``margin`` outside ``low``…``high``."""
-    for v, lo, hi, name, unit in zip(values, low, high, names, units, strict=True):
-        if not lo - margin <= v <= hi + margin:  # NaN too
-            raise BadReply(
-                f"{name} reads {v:g}{unit}, outside the myCobot 280's {lo:g}…{hi:g}{unit} "
-                f"(the reply: {[round(x, 2) for x in values]})"
-            )
-
-
-_JOINT_NAMES = tuple(f"joint {i}" for i in range(1, 7))
-
-
-def _joint_reading(value: Any, margin: float) -> Angles:
-    """get_angles' reply, checked against the 280's joint limits."""
-    angles = _six(value)
-    _check_range(angles, JOINT_MIN_DEG, JOINT_MAX_DEG, margin, _JOINT_NAMES, ("°",) * 6)
-    return angles
-
-
-def _flange_reading(value: Any, margin: float) -> Six:
-    """get_coords' reply, checked against the flange coordinates a 280 can have."""
-    flange = _six(value)
-    units = (" mm",) * 3 + ("°",) * 3
-    _check_range(flange, FLANGE_MIN, FLANGE_MAX, margin, _COORD_NAMES, units)
-    return flange
-
-
-def _gripper_reading(value: Any) -> int:
-    """get_gripper_value's reply: an int 0–100."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise BadReply(f"{value!r} is not a number")
-    if not GRIPPER_MIN <= value <= GRIPPER_MAX:
-        raise BadReply(
-            f"the gripper reads {value}, outside its {GRIPPER_MIN}…{GRIPPER_MAX} "
-            "(0 closed, 100 open)"
-        )
-    return value
-
-
-def _honour_reply_timeout(mc: Any, reply_timeout_s: float, byte_timeout_s: float) -> bool:
-    """Make ``mc`` wait ``reply_timeout_s`` for each reply instead of pymycobot's fixed 0.5 s.
-
-    pymycobot 4.0.7's ``MyCobot280._res`` reads each reply with ``self._read(genre)``, i.e.
-    ``pymycobot.common.read``, which waits 0.5 s (on Linux) unless it is given ``timeout``; it
-    reads byte by byte, each read bounded by the serial port's timeout (the constructor's
-    ``timeout``, 0.1 s), so that is lowered too. False where this pymycobot has no such
-    parameter (the wait is then its own)."""
-    read = type(mc)._read
-    try:
-        params = list(inspect.signature(read).parameters)
-    except (TypeError, ValueError):
-        return False
-    if "timeout" not in params:
-        return False
-    # Positional parameters after (self, genre): method, command, _class, timeout, ...
-    at = params.index("timeout") - 2
-
-    def read_reply(genre: Any, *args: Any, **kwargs: Any) -> Any:
-        if len(args) <= at:
-            kwargs.setdefault("timeout", reply_timeout_s)
-        return read(mc, genre, *args, **kwargs)
-
-    mc._read = read_reply
-    mc._serial_port.timeout = byte_timeout_s
-    return True
 
 
 class MyCobotArm:
@@ -400,7 +156,7 @@ class MyCobotArm:
     async def connect(self) -> None:
         if self._mc is not None:
             return
-        robot_class, self._refusal = _pymycobot()
+        robot_class, self._refusal = import_pymycobot()
         worker = self._worker = SerialWorker(f"mycobot {self.port}")
         try:
             # The constructor opens the port and sleeps 1.5 s: bounded like any call.
@@ -435,7 +191,7 @@ class MyCobotArm:
         handlers, level = list(root.handlers), root.level
         try:
             mc = robot_class(self.port, self.baud)
-            if not _honour_reply_timeout(mc, self.reply_timeout_s, self.byte_timeout_s):
+            if not honour_reply_timeout(mc, self.reply_timeout_s, self.byte_timeout_s):
                 log.warning(
                     "arm: this pymycobot cannot be given arm.reply_timeout_s; its own wait applies",
                     arm=str(self),
@@ -528,7 +284,7 @@ class MyCobotArm:
         except RuntimeError as exc:  # shut down by a concurrent close()
             raise ArmError(f"{self}: closed while calling {label}") from exc
         try:
-            result = await _bounded(asyncio.wrap_future(future), timeout)
+            result = await bounded(asyncio.wrap_future(future), timeout)
         except asyncio.TimeoutError as exc:
             error = ArmError(
                 f"{self}: {label}: no result within {timeout:.1f} s ({self._tries_text()}, "
@@ -648,15 +404,15 @@ class MyCobotArm:
 
     async def _read_tcp(self) -> Pose:
         margin = self.settings.reading_margin
-        flange = await self._reading("get_coords", lambda v: _flange_reading(v, margin))
+        flange = await self._reading("get_coords", lambda v: flange_reading(v, margin))
         return self.tcp_of(Pose(*flange))
 
     async def _read_angles(self) -> Angles:
         margin = self.settings.reading_margin
-        return await self._reading("get_angles", lambda v: _joint_reading(v, margin))
+        return await self._reading("get_angles", lambda v: joint_reading(v, margin))
 
     async def _read_gripper(self) -> int:
-        return await self._reading("get_gripper_value", _gripper_reading)
+        return await self._reading("get_gripper_value", gripper_reading)
 
     async def status(self) -> ArmStatus:
         angles = await self._read_angles()
@@ -772,7 +528,7 @@ class MyCobotArm:
         if 1 <= code <= 6:
             reason = f"joint {code} would exceed its limit"
         else:
-            reason = _FIRMWARE_ERRORS.get(code, "firmware error")
+            reason = FIRMWARE_ERRORS.get(code, "firmware error")
         error = ArmError(
             f"{self}: {label}: refused by the firmware: {reason} (error {code}); "
             f"the arm stands {gap(reading)}"

@@ -14,7 +14,7 @@ the hand in view, on one core here. A frame is rendered when it is due, so it sh
 
 Continuity. For the daemon, the scripted person never stops: after the configured scenario's
 actions and an idle period the scene cuts to the next scenario of a seeded sequence from its
-suite (see :func:`~assistd.sim.scene.scenario_stream`). ``continuous=False`` ends the stream
+suite (see :func:`~assistd.sim.scenarios.scenario_stream`). ``continuous=False`` ends the stream
 (``EndOfStream``) after the one scenario. ``stop()`` then ``start()`` resumes the same clock,
 so a restarted capture stage never sees frame numbers or timestamps go back.
 """
@@ -31,7 +31,8 @@ from assistd.geometry.calibration import Calibration, load_default
 from assistd.logs import get_logger
 from assistd.sim.human import HumanStyle
 from assistd.sim.render_process import RenderProcess
-from assistd.sim.scene import SimScene, scenario_stream
+from assistd.sim.scenarios import scenario_stream
+from assistd.sim.scene import SimScene
 from assistd.types import Frame
 
 log = get_logger(__name__)
