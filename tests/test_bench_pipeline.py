@@ -7,13 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from assistd.bench.pipeline import (
-    Histogram,
-    bench_pipeline,
-    bench_soak,
-    calls_per_decision_point,
-    sim_loop_config,
-)
+from assistd.bench.loop_probes import Histogram
+from assistd.bench.pipeline import bench_pipeline, calls_per_decision_point
+from assistd.bench.sim_loop import sim_loop_config
+from assistd.bench.soak import bench_soak
 
 
 def test_the_histogram_gives_nearest_rank_quantiles() -> None:

@@ -30,7 +30,7 @@ from assistd.calibrate.handeye.solve import Sample, check_samples, compare, inve
 from assistd.cli import app
 from assistd.config import Config, HandEyeConfig, SafetyConfig
 from assistd.errors import CalibrationError, ConfigError
-from assistd.execution.primitives import SafetyLimits
+from assistd.execution.safety_limits import SafetyLimits
 from assistd.geometry.calibration import DEFAULT_DIR, load_calibration, load_default
 from assistd.types import Frame, Intrinsics
 
@@ -296,7 +296,9 @@ def test_handeye_config_is_validated() -> None:
 
 
 def test_textured_quad_is_drawn_with_its_texture_and_depth() -> None:
-    from assistd.sim.render import NoiseModel, Renderer, TexturedQuad
+    from assistd.sim.primitives import TexturedQuad
+    from assistd.sim.render import Renderer
+    from assistd.sim.sensor_noise import NoiseModel
     from assistd.sim.world import World
 
     renderer = Renderer(NOMINAL, noise=NoiseModel.none())

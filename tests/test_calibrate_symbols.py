@@ -19,6 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from assistd.calibrate import symbol_faces as teach
+from assistd.calibrate import symbol_labels, symbol_survey
 from assistd.cli import app
 from assistd.config import Config, load_config
 from assistd.geometry.calibration import Calibration, load_calibration, load_from_config
@@ -79,15 +80,15 @@ def truth_at(world: World, x_m: float, y_m: float) -> str | None:
     return near[0].symbol if len(near) == 1 else None
 
 
-def survey(path: Path) -> tuple[list[teach.SeenBlock], list[str | None]]:
+def survey(path: Path) -> tuple[list[symbol_survey.SeenBlock], list[str | None]]:
     """The table the command prints (same camera, same frame) and the true symbol of each
     row, from the simulated world."""
     config = load_config(path)
     calibration = load_from_config(config.calibration)
     parser = Parser.from_config(config, calibration)
-    frame = asyncio.run(teach.capture(config))
+    frame = asyncio.run(symbol_survey.capture(config))
     parsed = parser.parse_detailed(frame)
-    blocks = teach.survey(frame, parsed.objects, parsed.readings, calibration)
+    blocks = symbol_survey.survey(frame, parsed.objects, parsed.readings, calibration)
     camera = config.camera
     assert camera.kind == "sim"
     world = get_scenario(camera.scenario, sim_calibration(config)).initial_world(
@@ -121,7 +122,7 @@ def table_rows(output: str) -> dict[int, tuple[float, float, str]]:
 
 
 @pytest.fixture
-def demo(tmp_path: Path) -> tuple[Path, list[teach.SeenBlock], list[str | None]]:
+def demo(tmp_path: Path) -> tuple[Path, list[symbol_survey.SeenBlock], list[str | None]]:
     path = write_config(tmp_path)
     blocks, truths = survey(path)
     assert len(blocks) == 8 and None not in truths
@@ -132,7 +133,7 @@ def demo(tmp_path: Path) -> tuple[Path, list[teach.SeenBlock], list[str | None]]
 
 
 def test_taught_faces_read_the_handwriting_the_default_reader_does_not(
-    demo: tuple[Path, list[teach.SeenBlock], list[str | None]], tmp_path: Path
+    demo: tuple[Path, list[symbol_survey.SeenBlock], list[str | None]], tmp_path: Path
 ) -> None:
     path, blocks, truths = demo
     config = load_config(path)
@@ -175,7 +176,7 @@ def test_taught_faces_read_the_handwriting_the_default_reader_does_not(
 
 
 def test_interactive_answers_accept_correct_and_skip(
-    demo: tuple[Path, list[teach.SeenBlock], list[str | None]], tmp_path: Path
+    demo: tuple[Path, list[symbol_survey.SeenBlock], list[str | None]], tmp_path: Path
 ) -> None:
     path, blocks, truths = demo
     words = {"=": "equals", "+": "plus", "*": "×", "/": "÷", "-": "−"}
@@ -234,17 +235,17 @@ def test_yes_keeps_faces_not_retaught_and_the_clearer_of_two(tmp_path: Path) -> 
 
 
 def test_two_blocks_with_one_label_keep_the_face_with_more_contrast() -> None:
-    def block(number: int, contrast: float) -> teach.SeenBlock:
+    def block(number: int, contrast: float) -> symbol_survey.SeenBlock:
         from types import SimpleNamespace
         from typing import Any, cast
 
         obj = cast(Any, SimpleNamespace(top_fill=1.0))
         reading = cast(Any, SimpleNamespace(symbol=None))
         face = np.zeros((4, 4, 3), np.uint8)
-        return teach.SeenBlock(number, obj, reading, (0.0, 0.0), face, face, contrast)
+        return symbol_survey.SeenBlock(number, obj, reading, (0.0, 0.0), face, face, contrast)
 
     a, b, c = block(1, 80.0), block(2, 95.0), block(3, 95.0)
-    chosen = teach.choose_faces([teach.Decision(x, "3", "labelled") for x in (a, b, c)])
+    chosen = teach.choose_faces([symbol_labels.Decision(x, "3", "labelled") for x in (a, b, c)])
     assert chosen.faces["3"] is b  # more contrast than #1; #3 only ties with it
     assert chosen.notes == [
         "#1 and #2 are both 3: keeping #2's face (more contrast)",
@@ -299,7 +300,7 @@ def test_bad_labels_are_one_line(tmp_path: Path, labels: str, message: str) -> N
 
 
 def test_names_and_signs_are_symbols() -> None:
-    assert teach.parse_labels("1=×, 2=÷,3=−,#4=times,5=Equals,6==,7=.,8=0") == {
+    assert symbol_labels.parse_labels("1=×, 2=÷,3=−,#4=times,5=Equals,6==,7=.,8=0") == {
         1: "*", 2: "/", 3: "-", 4: "*", 5: "=", 6: "=", 7: None, 8: "0"
     }  # fmt: skip
 

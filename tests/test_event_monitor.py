@@ -16,9 +16,10 @@ from assistd.events.monitor import EventMonitor, Phase
 from assistd.events.roi import workspace_roi
 from assistd.geometry.calibration import load_default
 from assistd.sim.human import Hover, Move, Pause, Step
-from assistd.sim.render import Box
+from assistd.sim.primitives import Box
 from assistd.sim.scenarios import get_scenario
-from assistd.sim.scene import Dropout, ExposureStep, Flicker, SceneEvent, SimScene
+from assistd.sim.scene import SimScene
+from assistd.sim.scene_events import Dropout, ExposureStep, Flicker, SceneEvent
 from assistd.sim.world import Pose2D
 from assistd.types import EventSnapshot, Frame, Trigger
 

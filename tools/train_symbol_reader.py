@@ -28,14 +28,8 @@ import cv2
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from assistd.perception.symbols import (
-    CROP_PX,
-    FEATURE_VERSION,
-    REJECT,
-    SYMBOLS,
-    glyph_image,
-    turn_features,
-)
+from assistd.perception.glyph_features import CROP_PX, FEATURE_VERSION, glyph_image, turn_features
+from assistd.perception.symbols import REJECT, SYMBOLS
 
 PACKAGES = (
     "fonts-dejavu-core fonts-urw-base35 fonts-freefont-ttf fonts-cmu fonts-open-sans "

@@ -29,15 +29,19 @@ import numpy as np
 from assistd.arms.mycobot import MyCobotSettings
 from assistd.arms.sim import SimArm, WorldHooks, open_sim_arm
 from assistd.config import ArmConfig, CalibrationConfig, Config
+from assistd.execution.clearance_guard import IsClear
 from assistd.execution.executor import Executor
 from assistd.execution.grounding import Grounder
-from assistd.execution.primitives import IsClear, MotionConfig, Primitives, SafetyLimits
+from assistd.execution.motion_plan import MotionConfig
+from assistd.execution.primitives import Primitives
+from assistd.execution.safety_limits import SafetyLimits
 from assistd.execution.verify import Verifier, VerifySettings
 from assistd.geometry.calibration import DEFAULT_DIR, Calibration, load_default
 from assistd.loop.controller_step import ControllerStep, StepResult
 from assistd.sim.clock import RateClock
 from assistd.sim.firmware import FirmwareFaults
-from assistd.sim.scenarios import Scenario, suite
+from assistd.sim.scenario import Scenario
+from assistd.sim.scenarios import suite
 from assistd.sim.true_object_map import ObservedMap, observe_world
 from assistd.sim.world import Physics, World
 from assistd.types import Action, ObjectMap, PickAction, PlaceAction, Plan

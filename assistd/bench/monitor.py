@@ -19,7 +19,8 @@ from assistd.events.monitor import EventMonitor
 from assistd.events.roi import workspace_roi
 from assistd.sim.human import Hover, Move, Pause, Step
 from assistd.sim.scenarios import get_scenario
-from assistd.sim.scene import ExposureStep, Flicker, SimScene
+from assistd.sim.scene import SimScene
+from assistd.sim.scene_events import ExposureStep, Flicker
 
 
 def bench_footage(seed: int = 0) -> SimScene:

@@ -22,8 +22,10 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.geometry.calibration import Calibration
-from assistd.sim.render import Box, NoiseModel, Renderer
+from assistd.sim.primitives import Box
+from assistd.sim.render import Renderer
 from assistd.sim.scenarios import suite
+from assistd.sim.sensor_noise import NoiseModel
 from assistd.sim.world import SYMBOLS, Block, Pose2D, World
 from assistd.types import Frame, Intrinsics, Mask, ObjectMap
 
@@ -188,7 +190,7 @@ def dropout_mask(
     rng: np.random.Generator, shape: tuple[int, int], fraction: float
 ) -> npt.NDArray[np.bool_]:
     """Blob-shaped holes over about ``fraction`` of the image (an IR-dark frame), as the
-    simulator's :class:`~assistd.sim.scene.Dropout` makes them."""
+    simulator's :class:`~assistd.sim.scene_events.Dropout` makes them."""
     coarse = rng.standard_normal((6, 8)).astype(np.float32)
     smooth = cv2.resize(coarse, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
     mask: npt.NDArray[np.bool_] = smooth < float(np.quantile(smooth, fraction))

@@ -24,8 +24,8 @@ from assistd.bench.parse_scenes import rotated_blocks
 from assistd.config import Config
 from assistd.fonts import rotation
 from assistd.geometry.calibration import Calibration, load_default
+from assistd.perception.glyph_features import rectify_top
 from assistd.perception.parser import Parser
-from assistd.perception.symbols import rectify_top
 from assistd.sim.render import Renderer
 from assistd.sim.scenarios import suite
 from assistd.sim.typefaces import choose_print

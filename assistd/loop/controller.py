@@ -23,6 +23,9 @@ fails on the way (a parse error, a planner that cannot be reached, an arm that d
 failures become REJECTED or FAILED decisions with the reason, never a lost event. So does a
 shutdown (SIGTERM, a fatal camera error) that cancels the stage mid-decision: REJECTED before the
 robot phase, FAILED during it, the reason starting "interrupted".
+
+It is over 400 lines because it is one state machine: the event in hand, the plan in flight,
+the queued writes of the event's files and the decision owed on a shutdown share its state.
 """
 
 from __future__ import annotations

@@ -33,7 +33,8 @@ from typing import Any
 
 from assistd.errors import AssistdError
 from assistd.execution.executor import ExecutionReport, Executor
-from assistd.execution.grounding import GroundedPlan, Grounder, GroundingError
+from assistd.execution.grounded_plan import GroundedPlan, GroundingError
+from assistd.execution.grounding import Grounder
 from assistd.execution.verify import Verdict, Verifier
 from assistd.logs import get_logger
 from assistd.types import Action, ObjectMap, Outcome, PickAction, PlaceAction, Plan

@@ -8,52 +8,40 @@
                         └─▶ frame tap, human watch (while gated)
 
 With ``planner.kind = "none"`` the controller is replaced by the event log: events are
-detected and recorded, nothing is planned and the arm never moves.
+detected and recorded, nothing is planned and the arm never moves. The monitor stage is
+:mod:`assistd.loop.monitor_stage`; the controller and what it drives are wired by
+:mod:`assistd.loop.controller_wiring`.
 """
 
 from __future__ import annotations
 
 import asyncio
-import functools
-import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 from assistd.arms.base import Arm
 from assistd.channels import Channel, Overflow
 from assistd.config import Config, RecordingCamera, SimCamera
 from assistd.errors import ArmError, ConfigError, RecordingError
-from assistd.events.activity import RoiSource
-from assistd.events.always_on import AlwaysOnTrigger
 from assistd.events.human_watch import HumanWatch
-from assistd.events.monitor import EventMonitor
 from assistd.events.records import EventLog, event_record
-from assistd.events.roi import workspace_roi
-from assistd.geometry.calibration import Calibration, load_for_run, load_from_config
+from assistd.geometry.calibration import Calibration, load_for_run
 from assistd.logs import get_logger
+from assistd.loop.controller_wiring import build_controller
 from assistd.loop.latest_frame import FrameTap
+from assistd.loop.monitor_stage import FrameStats, Trigger, monitor_frames, open_trigger
 from assistd.loop.supervisor import Crash, Stage, Supervisor
 from assistd.session.recorder import SessionRecorder
 from assistd.sources.base import FrameSource
 from assistd.sources.capture import capture
 from assistd.sources.factory import open_source
 from assistd.state import DaemonState, StateFile
-from assistd.types import (
-    Decision,
-    DecisionStatus,
-    EventSnapshot,
-    Frame,
-    ObjectMap,
-    PickAction,
-    PlaceAction,
-    Plan,
-)
+from assistd.types import Decision, EventSnapshot, Frame
 
 if TYPE_CHECKING:
     from assistd.loop.controller import Controller
-    from assistd.planning.base import Planner, PlannerPayload
     from assistd.viz.rerun_log import RerunLog
 
 log = get_logger("assistd.pipeline")
@@ -62,85 +50,6 @@ FRAMES_CAPACITY = 4
 """Frames waiting for the monitor; a few is enough since the newest frame wins."""
 EVENTS_CAPACITY = 8
 """Events waiting for planning; never dropped, so a full channel holds the monitor back."""
-
-
-@dataclass
-class FrameStats:
-    """Counts what reached the end of the pipeline, and how fast."""
-
-    frames: int = 0
-    first_t: float | None = None
-    last_t: float | None = None
-    last_frame_number: int | None = None
-    wall_start: float = field(default_factory=time.monotonic)
-    wall_end: float | None = None
-
-    def add(self, frame: Frame) -> None:
-        self.frames += 1
-        self.first_t = frame.timestamp if self.first_t is None else self.first_t
-        self.last_t = frame.timestamp
-        self.last_frame_number = frame.frame_number
-
-    def rate(self) -> float:
-        """Frames per wall-clock second since the pipeline started."""
-        elapsed = (self.wall_end or time.monotonic()) - self.wall_start
-        return self.frames / elapsed if elapsed > 0 else 0.0
-
-
-class Trigger(Protocol):
-    """The event monitor or the always-on baseline: frames in, snapshots out."""
-
-    def feed(self, frame: Frame) -> EventSnapshot | None: ...
-    def pause(self) -> None: ...
-    def resume(self) -> None: ...
-    def busy(self) -> bool: ...
-    def post_candidate(self) -> Frame | None: ...
-
-
-async def monitor_frames(
-    frames: Channel[Frame],
-    events: Channel[EventSnapshot],
-    trigger: Trigger,
-    stats: FrameStats,
-    log_every_s: float,
-    rerun: RerunLog | None = None,
-    tap: FrameTap | None = None,
-    watch: HumanWatch | None = None,
-    prefetch: Callable[[Frame], None] | None = None,
-) -> None:
-    """Feed every frame to the trigger in a worker thread (it is CPU-bound) and forward the
-    snapshots it emits; the events channel never drops, so a slow consumer holds this back.
-    While the robot acts the trigger is gated and the human watch looks instead. ``prefetch``
-    is shown the frame that will be I⁺ while the monitor waits for the scene to stay still."""
-    next_log = time.monotonic() + log_every_s
-    async for frame in frames:
-        stats.add(frame)
-        if tap is not None:
-            tap.put(frame)
-        if watch is not None and watch.active:
-            await asyncio.to_thread(watch.feed, frame)
-        snapshot = await asyncio.to_thread(trigger.feed, frame)
-        if rerun is not None:
-            sample = getattr(trigger, "last_sample", None)
-            if sample is not None:
-                rerun.activity(frame.timestamp, sample.rho, sample.intrusion)
-            if snapshot is not None:
-                await asyncio.to_thread(rerun.event, snapshot)
-        if snapshot is not None:
-            await events.put(snapshot)
-        elif prefetch is not None and (candidate := trigger.post_candidate()) is not None:
-            prefetch(candidate)
-        if time.monotonic() >= next_log:
-            next_log += log_every_s
-            log.info(
-                "frames",
-                count=stats.frames,
-                fps=round(stats.rate(), 1),
-                dropped=frames.stats.dropped,
-            )
-    stats.wall_end = time.monotonic()
-    events.close()
-
 
 EventCallback = Callable[[dict[str, Any]], None]
 DecisionCallback = Callable[[Decision], None]
@@ -241,19 +150,6 @@ def frames_overflow(config: Config) -> Overflow:
     return Overflow.LATEST
 
 
-def open_trigger(
-    config: Config, *, calibration: Calibration | None = None, trace: bool = False
-) -> Trigger:
-    """The event monitor over the calibrated workspace, or the always-on baseline."""
-    if config.monitor.mode == "always_on":
-        return AlwaysOnTrigger(config.monitor)
-    roi: RoiSource = config.monitor.roi
-    if roi is None:
-        calibration = calibration or load_from_config(config.calibration)
-        roi = functools.partial(workspace_roi, calibration)
-    return EventMonitor(config.monitor, roi, trace=trace)
-
-
 def build_pipeline(
     config: Config,
     session: SessionRecorder | None,
@@ -344,7 +240,7 @@ def build_pipeline(
         )
     )
     if planning:
-        controller = _build_controller(
+        controller = build_controller(
             config,
             calibration,
             pipeline,
@@ -399,162 +295,6 @@ def build_pipeline(
         supervisor.on_final("rerun.close", lambda: asyncio.to_thread(rerun.close))
     supervisor.set_status(pipeline.status_line)
     return pipeline
-
-
-def _build_controller(
-    config: Config,
-    calibration: Calibration,
-    pipeline: Pipeline,
-    arm: Arm,
-    tap: FrameTap,
-    watch: HumanWatch,
-    event_log: EventLog,
-    event_seen: EventCallback,
-    on_decision: DecisionCallback | None,
-    max_events: int | None,
-) -> Controller:
-    """The decision stage and everything it drives: parser, planner, robot phase, sinks."""
-    from assistd.loop.controller import Controller, NullSink
-    from assistd.loop.robot_phase import RobotPhase
-    from assistd.loop.session_sink import SessionEventSink
-    from assistd.perception.parser import Parser
-    from assistd.planning.factory import open_planner
-    from assistd.planning.payload import build_payload
-
-    parser = Parser.from_config(config, calibration)
-    phase = RobotPhase(config, arm, calibration, parser, tap, watch)
-
-    def ground_check(plan: Plan, objects: ObjectMap) -> str | None:
-        frame = tap.latest()
-        intrinsics = frame.intrinsics if frame is not None else calibration.intrinsics
-        if intrinsics is None:
-            return None  # no camera model yet: the robot phase checks again before moving
-        return phase.ground_check(plan, objects, intrinsics)
-
-    planner = open_planner(config, ground_check=ground_check, calibration=calibration)
-    assert planner is not None  # planner.kind != "none"
-    fallback = _fallback_planner(config, calibration, ground_check)
-
-    def payloads(snapshot: EventSnapshot, objects: ObjectMap, mode: str) -> PlannerPayload:
-        pre = snapshot.pre if mode in ("proposed",) else None
-        clip = snapshot.clip if mode == "always_on" else ()
-        crop = None
-        if config.perception.payload_crop == "workspace":
-            crop = workspace_roi(calibration, snapshot.post.intrinsics)
-        return build_payload(
-            snapshot.post, objects, config.perception, pre=pre, clip=clip, crop=crop
-        )
-
-    def on_event(snapshot: EventSnapshot) -> None:
-        event_log.write(snapshot)
-        record = event_record(snapshot)
-        pipeline.event_records.append(record)
-        log.info("event recorded", **record)
-        event_seen(record)
-
-    def decided(decision: Decision) -> None:
-        pipeline.decisions.append(decision)
-        outcome = decision.verification
-        if (
-            decision.status.value == "failed"
-            and outcome is not None
-            and outcome.failure
-            in (
-                "Arm",
-                "Safety",
-            )
-        ):
-            pipeline.state.arm_status = f"failed: {outcome.detail[:200]}"
-        elif pipeline.state.arm_status == "acting":
-            pipeline.state.arm_status = "ready"
-        pipeline.state.last_decision = {
-            "event_id": decision.event_id,
-            "status": decision.status.value,
-            "summary": describe_decision(decision),
-        }
-        pipeline.publish_state()
-        if pipeline.rerun is not None:
-            frame = tap.latest()
-            pipeline.rerun.decision(frame.timestamp if frame else 0.0, decision)
-        if on_decision is not None:
-            on_decision(decision)
-        if max_events is not None and len(pipeline.decisions) >= max_events:
-            pipeline.supervisor.request_stop(f"--max-events {max_events} reached")
-
-    sink = (
-        SessionEventSink(pipeline.session, min_free_mb=config.session.min_free_mb)
-        if pipeline.session is not None
-        else NullSink()
-    )
-    controller = Controller(
-        events=pipeline.events,
-        gate=pipeline.trigger,
-        parser=parser,
-        payloads=payloads,
-        planner=planner,
-        fallback=fallback,
-        mode=config.planner.mode,
-        actuator=phase,
-        latest_frame=tap.latest,
-        on_event=on_event,
-        sink=sink,
-        on_decision=decided,
-        on_phase=lambda phase: _on_phase(pipeline, phase),
-    )
-    pipeline.controller = controller
-    return controller
-
-
-def _on_phase(pipeline: Pipeline, phase: str) -> None:
-    if phase == "executing":
-        pipeline.state.arm_status = "acting"
-    pipeline.publish_state(phase)
-
-
-def _fallback_planner(
-    config: Config, calibration: Calibration, ground_check: Callable[[Plan, ObjectMap], str | None]
-) -> Planner | None:
-    """``planner.fallback``: what decides while the model cannot be reached."""
-    if config.planner.kind != "openai" or config.planner.fallback == "none":
-        return None
-    from assistd.planning.rules import RulesPlanner
-
-    return RulesPlanner(
-        calibration,
-        min_symbol_confidence=config.planner.min_symbol_confidence,
-        ground_check=ground_check,
-    )
-
-
-def describe_decision(decision: Decision) -> str:
-    """One readable line: what was decided, and what verification found."""
-    parts: list[str] = []
-    for action in decision.actions:
-        if isinstance(action, PickAction):
-            parts.append(f"pick {action.target_id}")
-        elif isinstance(action, PlaceAction):
-            parts.append(f"place {action.relative_pos} of {action.reference_id}")
-        else:
-            parts.append(f"wait ({action.reason})")
-    text = ", ".join(parts) or "-"
-    if decision.goal:
-        text = f"{decision.goal}: {text}"
-    if decision.rejection_reason and decision.status.value != "waited":
-        text += f" [{decision.rejection_reason}]"
-    outcome = decision.verification
-    if outcome is not None and decision.status is DecisionStatus.DRY_RUN:
-        text += (
-            f" -> nothing moved ({outcome.detail})"
-            if outcome.failure is None
-            else (f" -> {outcome.failure}: {outcome.detail}")
-        )
-    elif outcome is not None:
-        text += (
-            f" -> verified after {outcome.attempts} attempt(s)"
-            if outcome.verified
-            else f" -> NOT verified: {outcome.failure} {outcome.detail}".rstrip()
-        )
-    return text
 
 
 async def _bring_up_arm(arm: Arm, config: Config, ready: asyncio.Event, pipeline: Pipeline) -> None:

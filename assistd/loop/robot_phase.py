@@ -21,8 +21,11 @@ from assistd.arms.mycobot import MyCobotArm, MyCobotSettings
 from assistd.config import Config
 from assistd.events.human_watch import HumanWatch, corridor_mask
 from assistd.execution.executor import Executor
-from assistd.execution.grounding import GroundedPlan, Grounder, GroundingError
-from assistd.execution.primitives import MotionConfig, Primitives, SafetyLimits
+from assistd.execution.grounded_plan import GroundedPlan, GroundingError
+from assistd.execution.grounding import Grounder
+from assistd.execution.motion_plan import MotionConfig
+from assistd.execution.primitives import Primitives
+from assistd.execution.safety_limits import SafetyLimits
 from assistd.execution.verify import Verifier, VerifySettings
 from assistd.geometry.calibration import Calibration
 from assistd.geometry.kinematics import dh_frames_many, inverse_kinematics

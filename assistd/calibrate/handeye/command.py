@@ -25,7 +25,7 @@ from assistd.calibrate.handeye.routine import CalibrationReport, calibrate
 from assistd.calibrate.handeye.verify import VerifyReport, verify
 from assistd.config import Config, SimCamera
 from assistd.errors import ConfigError
-from assistd.execution.primitives import SafetyLimits
+from assistd.execution.safety_limits import SafetyLimits
 from assistd.geometry.calibration import Calibration, load_calibration
 from assistd.logs import get_logger
 

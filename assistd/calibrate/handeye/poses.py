@@ -29,8 +29,9 @@ import numpy.typing as npt
 from assistd.arms.base import Angles, Pose
 from assistd.calibrate.handeye.marker import MarkerSpec
 from assistd.errors import ArmError, CalibrationError, ConfigError
-from assistd.execution.primitives import SafetyLimits
-from assistd.geometry.calibration import BoxEnvelope, Calibration
+from assistd.execution.safety_limits import SafetyLimits
+from assistd.geometry.calibration import Calibration
+from assistd.geometry.calibration_schema import BoxEnvelope
 from assistd.geometry.kinematics import inverse_kinematics
 from assistd.types import Intrinsics
 

@@ -1,6 +1,6 @@
 """Writing a calibration result as ``camera_to_base.json`` (the validated format).
 
-The file is built through :class:`~assistd.geometry.calibration.CameraToBaseFile`, so what is
+The file is built through :class:`~assistd.geometry.calibration_schema.CameraToBaseFile`, so what is
 written is exactly what the daemon's loader accepts; it is written to a temporary file beside
 the target and renamed, so a crash never leaves half a calibration. The provenance records the
 method (solver, refinement, marker), the date, and in ``notes`` the number of poses used and
@@ -19,7 +19,7 @@ from assistd.arms.base import Pose
 from assistd.calibrate.handeye.routine import CalibrationReport
 from assistd.calibrate.handeye.solve import HAND_EYE_METHODS
 from assistd.errors import ConfigError
-from assistd.geometry.calibration import CameraToBaseFile, FrameNames, Provenance
+from assistd.geometry.calibration_schema import CameraToBaseFile, FrameNames, Provenance
 
 _OPENCV_NAMES = {
     "shah": "cv2.calibrateRobotWorldHandEye (SHAH)",

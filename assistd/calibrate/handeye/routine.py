@@ -32,7 +32,7 @@ from assistd.calibrate.handeye.solve import (
 )
 from assistd.config import HandEyeConfig
 from assistd.errors import ArmError, CalibrationError
-from assistd.execution.primitives import SafetyViolation
+from assistd.execution.safety_limits import SafetyViolation
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 

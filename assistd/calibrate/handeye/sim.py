@@ -4,7 +4,7 @@
 ``pymycobot.MyCobot280`` through :class:`~assistd.arms.sim.SimArm`) and a
 :class:`~assistd.sim.scene.SimScene` of the configured scenario with the person kept away
 (no gestures). A primitive source reads the emulator's current TCP every frame and draws the
-marker there as a :class:`~assistd.sim.render.TexturedQuad`, at the rig's *true* mount, which
+marker there as a :class:`~assistd.sim.primitives.TexturedQuad`, at the rig's *true* mount, which
 may differ from the configured one (the solver estimates it). The camera renders at the true
 camera pose: the calibration the scene was built with, the one a calibration must recover.
 
@@ -28,9 +28,10 @@ from assistd.arms.sim import SimArm, open_sim_arm
 from assistd.calibrate.handeye.marker import MarkerSpec
 from assistd.config import ArmConfig
 from assistd.geometry.calibration import Calibration
-from assistd.sim.render import NoiseModel, Primitive, TexturedQuad
+from assistd.sim.primitives import Primitive, TexturedQuad
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
+from assistd.sim.sensor_noise import NoiseModel
 from assistd.types import Frame
 
 Matrix = npt.NDArray[np.float64]

@@ -28,7 +28,7 @@ from assistd.calibrate.handeye.camera import Camera
 from assistd.calibrate.handeye.marker import MarkerDetector, MarkerNotFound
 from assistd.config import Config
 from assistd.errors import ArmError, CalibrationError
-from assistd.execution.primitives import SafetyLimits
+from assistd.execution.safety_limits import SafetyLimits
 from assistd.geometry.calibration import Calibration
 from assistd.geometry.kinematics import rigid_inverse as invert
 from assistd.logs import get_logger
