@@ -6,6 +6,9 @@ returns a :class:`Plan`, and the controller records a :class:`Decision`.
 
 Image arrays follow OpenCV conventions (BGR colour, row-major ``H×W``); metric values are in
 metres and radians unless a field name says otherwise (``_mm``, ``_deg``).
+
+One module of over 400 lines on purpose: it is the contract between the stages, so every value
+that crosses one (with the camera model a frame carries) is defined, and read, in one place.
 """
 
 from __future__ import annotations

@@ -20,9 +20,13 @@ from assistd.arms.base import OBSERVATION_ANGLES, Angles, Arm, ArmStatus, Grip, 
 from assistd.arms.sim import WorldHooks, open_sim_arm
 from assistd.bench.execution import FAST_SETTINGS, SimRig, sim_config
 from assistd.config import SafetyConfig
+from assistd.execution.clearance_guard import IsClear
 from assistd.execution.executor import Executor
-from assistd.execution.grounding import GroundedPlan, Grounder
-from assistd.execution.primitives import IsClear, MotionConfig, Primitives, SafetyLimits
+from assistd.execution.grounded_plan import GroundedPlan
+from assistd.execution.grounding import Grounder
+from assistd.execution.motion_plan import MotionConfig
+from assistd.execution.primitives import Primitives
+from assistd.execution.safety_limits import SafetyLimits
 from assistd.geometry.calibration import load_default
 from assistd.sim.firmware import Cmd, FirmwareFaults, ReceivedFrame, Silence
 from assistd.sim.true_object_map import observe_world

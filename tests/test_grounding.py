@@ -14,17 +14,12 @@ import numpy as np
 import pytest
 
 from assistd.config import ArmConfig, Config
-from assistd.execution.grounding import (
-    GroundedPlan,
-    Grounder,
-    GroundingError,
-    GroundingSettings,
-    PickTarget,
-    PlaceTarget,
-)
+from assistd.execution.grounded_plan import GroundedPlan, GroundingError, PickTarget, PlaceTarget
+from assistd.execution.grounding import Grounder, GroundingSettings
 from assistd.execution.table_frame import TableGeometry, clearance_mm
 from assistd.geometry.calibration import load_default
-from assistd.sim.render import NoiseModel, Renderer
+from assistd.sim.render import Renderer
+from assistd.sim.sensor_noise import NoiseModel
 from assistd.sim.true_object_map import observe_world
 from assistd.sim.world import Pose2D, World
 from assistd.types import (

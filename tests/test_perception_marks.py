@@ -22,9 +22,9 @@ from assistd.config import Config, PerceptionConfig
 from assistd.errors import ConfigError
 from assistd.geometry.calibration import Calibration, load_default
 from assistd.logs import configure_logging
+from assistd.perception.glyph_features import rectify_top
 from assistd.perception.marks import draw_label, draw_marks, label_rect
 from assistd.perception.parser import Parser, ParseResult
-from assistd.perception.symbols import rectify_top
 from assistd.planning.base import JPEG_MAGIC, POST_MARKED, PRE
 from assistd.planning.payload import build_payload, payload_size
 from assistd.types import ObjectMap

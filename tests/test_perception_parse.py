@@ -28,7 +28,8 @@ from assistd.perception.object_measure import measure_height
 from assistd.perception.parser import Parser, ParseResult
 from assistd.perception.segmenter import Instance, Segmenter
 from assistd.perception.table_plane import SceneGeometry
-from assistd.sim.render import Box, Renderer
+from assistd.sim.primitives import Box
+from assistd.sim.render import Renderer
 from assistd.sim.world import Block, World
 from assistd.types import Frame, Mask, ObjectMap
 

@@ -20,14 +20,8 @@ from PIL import Image, ImageDraw, ImageFont
 
 from assistd.errors import ConfigError
 from assistd.package_data import data_dir
-from assistd.perception.symbols import (
-    CROP_PX,
-    FILE_NAMES,
-    SYMBOLS,
-    SymbolModel,
-    SymbolReader,
-    glyph_image,
-)
+from assistd.perception.glyph_features import CROP_PX, glyph_image
+from assistd.perception.symbols import FILE_NAMES, SYMBOLS, SymbolModel, SymbolReader
 
 U8 = npt.NDArray[np.uint8]
 FONTS = data_dir("fonts")
@@ -170,7 +164,7 @@ def test_weights_of_another_feature_version_are_refused(tmp_path: Path) -> None:
 def test_turn_features_equal_each_turn_computed_on_its_own() -> None:
     """The turns are derived from one set of gradients: a quarter turn of the cells and a
     shift of the bins must equal the features of the turned image itself."""
-    from assistd.perception.symbols import _blocks, _cell_histograms, turn_features
+    from assistd.perception.glyph_features import _blocks, _cell_histograms, turn_features
 
     glyph = glyph_image(face("7", "LiberationSans-Regular.ttf"))
     assert glyph is not None

@@ -21,12 +21,13 @@ from assistd.geometry.calibration import Calibration, load_default
 from assistd.planning.base import PlanResult
 from assistd.planning.rules import NO_COMPLETION, RulesPlanner
 from assistd.planning.validate import validate_plan
-from assistd.sim.scenarios import Scenario, suite
+from assistd.sim.scenario import Scenario
+from assistd.sim.scenarios import suite
 from assistd.sim.world import Pose2D, World, display
 from assistd.types import Event, ObjectInstance, ObjectMap, PickAction, PlaceAction, WaitAction
 from tests.fake_vlm import instance, make_request
 
-GAP_M = 0.005  # the task's nominal gap between blocks of a row (assistd/sim/scenarios.py)
+GAP_M = 0.005  # the task's nominal gap between blocks of a row (assistd/sim/scenario_generator.py)
 
 
 @pytest.fixture(scope="module")

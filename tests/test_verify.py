@@ -26,7 +26,8 @@ from assistd.bench.execution import (
 )
 from assistd.config import ArmConfig, Config
 from assistd.execution.executor import ActionRecord, ExecutionReport
-from assistd.execution.grounding import GroundedPlan, Grounder
+from assistd.execution.grounded_plan import GroundedPlan
+from assistd.execution.grounding import Grounder
 from assistd.execution.verify import Verdict, Verifier, VerifySettings
 from assistd.geometry.calibration import load_default
 from assistd.loop.controller_step import ControllerStep, retry_plan

@@ -3,7 +3,7 @@
 Each pick and place runs exactly the steps grounding planned and checked (no re-planning
 here), through :class:`~assistd.execution.primitives.Primitives`, which checks every commanded
 pose against the safety limits again right before sending it and runs every step under the
-:class:`~assistd.execution.primitives.ClearanceGuard`: while ``is_clear()`` (the monitor's
+:class:`~assistd.execution.clearance_guard.ClearanceGuard`: while ``is_clear()`` (the monitor's
 activity signal) says a person moves in the workspace, the arm is stopped; it resumes when the
 workspace is clear, or the plan is aborted after ``safety.human_clear_timeout_s``.
 
@@ -33,15 +33,10 @@ from typing import Any, Literal
 
 from assistd.arms.base import Arm
 from assistd.errors import ArmError
-from assistd.execution.grounding import GroundedPlan, PickTarget, Target
-from assistd.execution.primitives import (
-    GraspFailed,
-    IsClear,
-    PrimitiveResult,
-    Primitives,
-    SafetyViolation,
-    WorkspaceOccupied,
-)
+from assistd.execution.clearance_guard import IsClear, WorkspaceOccupied
+from assistd.execution.grounded_plan import GroundedPlan, PickTarget, Target
+from assistd.execution.primitives import GraspFailed, PrimitiveResult, Primitives
+from assistd.execution.safety_limits import SafetyViolation
 from assistd.logs import get_logger
 
 log = get_logger("assistd.executor")

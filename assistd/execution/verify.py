@@ -44,7 +44,7 @@ import numpy as np
 
 from assistd.config import ArmConfig
 from assistd.execution.executor import ExecutionReport
-from assistd.execution.grounding import GroundedPlan, PickTarget, PlaceTarget
+from assistd.execution.grounded_plan import GroundedPlan, PickTarget, PlaceTarget
 from assistd.execution.table_frame import TableGeometry, TableObject
 from assistd.types import ObjectMap, Outcome
 

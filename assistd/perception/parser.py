@@ -18,6 +18,7 @@ import numpy as np
 from assistd.config import Config, PerceptionConfig
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
+from assistd.perception.glyph_features import rectify_top
 from assistd.perception.object_map import assign_ids, build_object_map
 from assistd.perception.object_measure import (
     MeasuredObject,
@@ -27,7 +28,7 @@ from assistd.perception.object_measure import (
 )
 from assistd.perception.segmenter import Instance, Segmenter, make_segmenter
 from assistd.perception.side_faces import absorb_slivers
-from assistd.perception.symbols import TAUGHT_DIR, Reading, SymbolReader, rectify_top
+from assistd.perception.symbols import TAUGHT_DIR, Reading, SymbolReader
 from assistd.perception.table_plane import SceneGeometry, TablePlane, measure_scene
 from assistd.types import Frame, ObjectMap
 

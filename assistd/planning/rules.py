@@ -38,7 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from assistd.geometry.calibration import Calibration, Rect
+from assistd.geometry.calibration import Calibration
+from assistd.geometry.calibration_schema import Rect
 from assistd.logs import get_logger
 from assistd.planning.arith import ExpressionError, evaluate, normalise, spell
 from assistd.planning.base import PlanRequest, PlanResult

@@ -10,23 +10,16 @@ Every answer is bounded: the body is read incrementally, at most ``max_response_
 (a declared ``Content-Length`` over it is not read at all), and the deadline covers reading
 it. A larger HTTP 200 is an unusable answer (the planner may re-ask once); the records keep
 at most :data:`RECORD_BODY_CHARS` of any body, with a ``body_note`` saying what was cut.
-
-Structured output is requested per provider preset:
-
-``openai``  ``response_format: {type: json_schema, json_schema: {name, strict: true, schema}}``
-``vllm``    ``structured_outputs: {json: schema}``, vLLM's current field (the older
-            ``guided_json`` was removed in v0.12)
-``ollama``  ``response_format`` json_schema: Ollama's OpenAI-compatible endpoint maps it onto
-            its native ``format`` (grammar-constrained decoding, Ollama ≥ 0.5)
-``gemini``  ``response_format`` json_schema on Gemini's OpenAI-compatible endpoint
-            (``https://generativelanguage.googleapis.com/v1beta/openai``)
-``none``    nothing: the schema is in the system prompt only
-
-``strict`` is OpenAI's flag and is sent to OpenAI only. Whatever a provider's decoder does
-with the schema, the answer is validated locally (:mod:`assistd.planning.validate`).
+Structured output is requested per provider preset (:func:`structured_output_fields`);
+whatever a provider's decoder does with the schema, the answer is validated locally
+(:mod:`assistd.planning.validate`).
 
 The key is only ever in the ``Authorization`` header. It is never logged, and it is scrubbed
 from every response body kept for the session (providers quote a wrong key back in errors).
+
+One module of over 400 lines on purpose: the request, its retries and the bounded reading of
+the answer are one exchange with the endpoint, and what it records is what the replay planner
+plays back, so they are read and changed together.
 """
 
 from __future__ import annotations
@@ -115,7 +108,18 @@ def parse_retry_after(value: str | None, now: float | None = None) -> float | No
 
 
 def structured_output_fields(provider: str, schema: dict[str, Any]) -> dict[str, Any]:
-    """The request fields that ask ``provider`` for output following ``schema``."""
+    """The request fields that ask ``provider`` for output following ``schema``.
+
+    ``openai``  ``response_format: {type: json_schema, json_schema: {name, strict: true,
+                schema}}``; ``strict`` is OpenAI's flag and is sent to OpenAI only
+    ``vllm``    ``structured_outputs: {json: schema}``, vLLM's current field (the older
+                ``guided_json`` was removed in v0.12)
+    ``ollama``  ``response_format`` json_schema: Ollama's OpenAI-compatible endpoint maps it
+                onto its native ``format`` (grammar-constrained decoding, Ollama ≥ 0.5)
+    ``gemini``  ``response_format`` json_schema on Gemini's OpenAI-compatible endpoint
+                (``https://generativelanguage.googleapis.com/v1beta/openai``)
+    ``none``    nothing: the schema is in the system prompt only
+    """
     if provider == "openai":
         return {
             "response_format": {
