@@ -20,13 +20,9 @@ from assistd.arms.base import Arm, ArmStatus, Grip
 from assistd.arms.dry_run import DryRunArm
 from assistd.arms.factory import connected_arm
 from assistd.config import Config
-from assistd.execution.primitives import (
-    MotionConfig,
-    PrimitiveResult,
-    Primitives,
-    SafetyLimits,
-    SafetyViolation,
-)
+from assistd.execution.motion_plan import MotionConfig
+from assistd.execution.primitives import PrimitiveResult, Primitives
+from assistd.execution.safety_limits import SafetyLimits, SafetyViolation
 from assistd.geometry.calibration import load_from_config
 
 

@@ -73,7 +73,7 @@ def _arm_run(
     of motion that never happened."""
     from assistd.arms.dry_run import DryRunArm
     from assistd.errors import ArmError
-    from assistd.execution.primitives import SafetyViolation
+    from assistd.execution.safety_limits import SafetyViolation
 
     options: _ArmOptions = ctx.obj
     dry = DryRunArm() if options.dry_run else None

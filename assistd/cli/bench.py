@@ -300,7 +300,7 @@ def bench_soak_cmd(
     ] = None,
 ) -> None:
     """The daemon on accelerated simulated time: memory, loop lag, dropped frames, tasks."""
-    from assistd.bench.pipeline import bench_soak
+    from assistd.bench.soak import bench_soak
 
     _setup_logging(level="error")
     r = asyncio.run(

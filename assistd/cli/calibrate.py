@@ -135,9 +135,10 @@ def calibrate_symbols(
     cfg = _load(config)
     _setup_logging(cfg, level="warning")
     from assistd.calibrate import symbol_faces as teach
+    from assistd.calibrate.symbol_labels import parse_labels
 
     try:
-        parsed_labels = teach.parse_labels(labels) if labels is not None else None
+        parsed_labels = parse_labels(labels) if labels is not None else None
         ok = teach.teach_symbols(
             cfg,
             labels=parsed_labels,

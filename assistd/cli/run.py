@@ -190,7 +190,7 @@ def _print_event(record: dict[str, Any]) -> None:
 
 
 def _print_decision(decision: Decision) -> None:
-    from assistd.loop.pipeline import describe_decision
+    from assistd.loop.decision_text import describe_decision
 
     typer.echo(
         f"decision {decision.event_id} [{decision.mode}/{decision.planner}]: "
@@ -335,7 +335,7 @@ def record(
     if out.suffix != ".db3":
         _fail(ConfigError(f"--out {out}: pyrealsense2 2.58+ records .db3 files only"))
     try:
-        from assistd.sources.realsense import record_live
+        from assistd.sources.rs_live import record_live
 
         frames = record_live(cfg.camera, out, duration)
     except ImportError as exc:

@@ -33,7 +33,8 @@ from assistd.loop.session_sink import SessionEventSink
 from assistd.planning.base import MODES, PlannerPayload, PlanResult
 from assistd.session.recorder import SessionRecorder
 from assistd.sim.human import HumanStyle
-from assistd.sim.scenarios import Scenario, suite
+from assistd.sim.scenario import Scenario
+from assistd.sim.scenarios import suite
 from assistd.sim.scene import SimScene
 from assistd.sim.world import World
 from assistd.types import Decision, DecisionStatus, Event, WaitAction

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from assistd.events.activity import Roi
-from assistd.geometry.calibration import BoxEnvelope, Calibration
+from assistd.geometry.calibration import Calibration
+from assistd.geometry.calibration_schema import BoxEnvelope
 from assistd.types import Intrinsics
 
 HAND_HEIGHT_M = 0.10
