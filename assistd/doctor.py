@@ -88,6 +88,14 @@ def check_package(dist: str, module: str, extra: str, needed: bool) -> Check:
     return Check(dist, "ok", version)
 
 
+def _listing(name: str, found: list[str], needed: bool, none_found: str, fix: str) -> Check:
+    """A check that lists what it found: ok with the list, else a failure (a warning when the
+    thing is not ``needed``) saying ``none_found``, with the ``fix``."""
+    if found:
+        return Check(name, "ok", ", ".join(found))
+    return Check(name, "fail" if needed else "warn", none_found, fix)
+
+
 def check_cameras(needed: bool) -> Check:
     try:
         from assistd.sources.rs_sdk import rs
@@ -97,11 +105,10 @@ def check_cameras(needed: bool) -> Check:
         f"{d.get_info(rs.camera_info.name)} ({d.get_info(rs.camera_info.serial_number)})"
         for d in rs.context().query_devices()
     ]
-    if devices:
-        return Check("cameras", "ok", ", ".join(devices))
-    return Check(
+    return _listing(
         "cameras",
-        "fail" if needed else "warn",
+        devices,
+        needed,
         "no RealSense camera found",
         "plug the D435i into a USB3 port and install librealsense's udev rules",
     )
@@ -132,11 +139,10 @@ def check_udev_rules(needed: bool, dirs: Iterable[Path] = UDEV_DIRS) -> Check:
         for path in sorted(directory.glob("*.rules"))
         if "realsense" in path.name.lower()
     ]
-    if found:
-        return Check("udev rules", "ok", ", ".join(found))
-    return Check(
+    return _listing(
         "udev rules",
-        "fail" if needed else "warn",
+        found,
+        needed,
         "no RealSense udev rules found",
         "install librealsense's 99-realsense-libusb.rules into /etc/udev/rules.d, then "
         "`sudo udevadm control --reload-rules && sudo udevadm trigger`",

@@ -10,14 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from assistd.arms.base import (
-    OBSERVATION_ANGLES,
-    Angles,
-    ArmStatus,
-    Grip,
-    Pose,
-    gripper_value,
-)
+from assistd.arms.base import OBSERVATION_ANGLES, Angles, ArmStatus, Grip, Pose, gripper_value
 from assistd.errors import ArmError
 from assistd.logs import get_logger
 

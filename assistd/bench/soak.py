@@ -19,18 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from assistd.bench import sim_loop
 from assistd.bench.loop_probes import LagProbe
-from assistd.bench.sim_loop import (
-    TARGETS,
-    dir_bytes,
-    failure_counts,
-    load_1min,
-    machine,
-    run_with,
-    sim_elapsed,
-    sim_loop_config,
-    work_dir,
-)
 from assistd.loop.pipeline import build_pipeline
 from assistd.session.recorder import SessionRecorder
 
@@ -49,14 +39,14 @@ async def bench_soak(
     """Run the loop for ``minutes`` of *simulated* time (or until ``wall_limit_s``), sampling
     resident memory every ``sample_every_s`` simulated seconds. Memory growth counts from the
     first sample after ``warmup_s`` simulated seconds (libraries load and caches fill first)."""
-    config = sim_loop_config(scenario=scenario, seed=seed, speed=speed)
+    config = sim_loop.sim_loop_config(scenario=scenario, seed=seed, speed=speed)
     tasks_before = asyncio.all_tasks()
     threads_before = _other_threads()
     rss_before = rss_mb()
-    load = load_1min()
+    load = sim_loop.load_1min()
     samples: list[dict[str, Any]] = []
     started = time.monotonic()
-    with work_dir(out) as work:
+    with sim_loop.work_dir(out) as work:
         session = SessionRecorder(work / "session", config, "bench soak")
         pipeline = build_pipeline(config, session)
         probe = LagProbe()
@@ -76,7 +66,7 @@ async def bench_soak(
             due = 0.0
             while True:
                 await asyncio.sleep(0.5)
-                sim_s = sim_elapsed(pipeline.stats)
+                sim_s = sim_loop.sim_elapsed(pipeline.stats)
                 if sim_s is None:
                     continue
                 over_wall = wall_limit_s is not None and time.monotonic() - started > wall_limit_s
@@ -91,11 +81,11 @@ async def bench_soak(
                     pipeline.supervisor.request_stop(f"soak: wall limit {wall_limit_s:g} s")
                     return
 
-        code = await run_with(pipeline, budget, probe.run)
+        code = await sim_loop.run_with(pipeline, budget, probe.run)
         wall_s = time.monotonic() - started
-        session_bytes = dir_bytes(session.root)
+        session_bytes = sim_loop.dir_bytes(session.root)
     leftover = [t.get_name() for t in asyncio.all_tasks() - tasks_before if not t.done()]
-    sim_s = sim_elapsed(pipeline.stats) or 0.0
+    sim_s = sim_loop.sim_elapsed(pipeline.stats) or 0.0
     return {
         "exit_code": code,
         "stop_reason": pipeline.supervisor.stop_reason,
@@ -107,7 +97,7 @@ async def bench_soak(
         "frames_dropped": pipeline.frames.stats.dropped,
         "decisions": len(pipeline.decisions),
         "by_status": dict(collections.Counter(d.status.value for d in pipeline.decisions)),
-        "failures": failure_counts(pipeline.decisions),
+        "failures": sim_loop.failure_counts(pipeline.decisions),
         "session_mb": round(session_bytes / 2**20, 1),
         "loop_lag": probe.all.summary_ms(),
         "supervisor_lag_max_ms": round(1000 * pipeline.supervisor.loop_lag_max_s, 1),
@@ -117,8 +107,8 @@ async def bench_soak(
         "tasks_left": leftover,
         "threads_before": threads_before,
         "threads_after": _other_threads(),
-        "targets": {k: v for k, v in TARGETS.items() if k.startswith("rss")},
-        "machine": machine(load),
+        "targets": {k: v for k, v in sim_loop.TARGETS.items() if k.startswith("rss")},
+        "machine": sim_loop.machine(load),
     }
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import asyncio
 import enum
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -19,10 +19,22 @@ from assistd.errors import AssistdError, ConfigError
 
 bench_app = typer.Typer(help="Speed benchmarks on simulated footage, one core.")
 JsonOption = Annotated[bool, typer.Option("--json", help="Print the figures as one JSON object.")]
+ScenarioOption = Annotated[str, typer.Option(help="Scenario or suite the person starts with.")]
+SeedOption = Annotated[int, typer.Option(help="Simulation seed.")]
 
 
 def _show(result: dict[str, Any], json_out: bool, text: Callable[[dict[str, Any]], str]) -> None:
     typer.echo(json.dumps(result) if json_out else text(result))
+
+
+def _run_and_show(
+    bench: Coroutine[Any, Any, dict[str, Any]],
+    json_out: bool,
+    text: Callable[[dict[str, Any]], str],
+) -> None:
+    """Run an asynchronous bench with only errors logged, then show its figures."""
+    _setup_logging(level="error")
+    _show(asyncio.run(bench), json_out, text)
 
 
 def format_monitor(result: dict[str, Any]) -> str:
@@ -235,9 +247,9 @@ def bench_execution_cmd(
     """Robot-phase success rate in the simulator, without and with retries."""
     from assistd.bench.execution import bench_execution
 
-    _setup_logging(level="error")
-    result = asyncio.run(bench_execution(seeds=tuple(range(seeds)), limit=limit))
-    _show(result, json_out, format_execution)
+    _run_and_show(
+        bench_execution(seeds=tuple(range(seeds)), limit=limit), json_out, format_execution
+    )
 
 
 @bench_app.command("pipeline")
@@ -247,10 +259,8 @@ def bench_pipeline_cmd(
     speed: Annotated[
         float, typer.Option(help="Simulated seconds per wall second (1: 30 FPS real time).")
     ] = 1.0,
-    scenario: Annotated[str, typer.Option(help="Scenario or suite the person starts with.")] = (
-        "sim40"
-    ),
-    seed: Annotated[int, typer.Option(help="Simulation seed.")] = 0,
+    scenario: ScenarioOption = "sim40",
+    seed: SeedOption = 0,
     suite: Annotated[
         str, typer.Option(help="Suite whose decision points compare proposed and always-on.")
     ] = "demo",
@@ -264,8 +274,7 @@ def bench_pipeline_cmd(
     """The closed loop, zero-latency planner: overhead to the arm, loop lag, payload, calls."""
     from assistd.bench.pipeline import bench_pipeline
 
-    _setup_logging(level="error")
-    r = asyncio.run(
+    _run_and_show(
         bench_pipeline(
             events=events,
             speed=speed,
@@ -274,9 +283,10 @@ def bench_pipeline_cmd(
             suite=suite,
             trials=trials,
             out=out,
-        )
+        ),
+        json_out,
+        format_pipeline,
     )
-    _show(r, json_out, format_pipeline)
 
 
 @bench_app.command("soak")
@@ -288,10 +298,8 @@ def bench_soak_cmd(
     speed: Annotated[
         float, typer.Option(help="Simulated seconds per wall second asked of the camera.")
     ] = 20.0,
-    scenario: Annotated[str, typer.Option(help="Scenario or suite the person starts with.")] = (
-        "sim40"
-    ),
-    seed: Annotated[int, typer.Option(help="Simulation seed.")] = 0,
+    scenario: ScenarioOption = "sim40",
+    seed: SeedOption = 0,
     wall_limit: Annotated[
         float | None, typer.Option(help="Stop after this many wall-clock minutes anyway.")
     ] = None,
@@ -302,8 +310,7 @@ def bench_soak_cmd(
     """The daemon on accelerated simulated time: memory, loop lag, dropped frames, tasks."""
     from assistd.bench.soak import bench_soak
 
-    _setup_logging(level="error")
-    r = asyncio.run(
+    _run_and_show(
         bench_soak(
             minutes=minutes,
             speed=speed,
@@ -311,6 +318,7 @@ def bench_soak_cmd(
             seed=seed,
             wall_limit_s=None if wall_limit is None else 60.0 * wall_limit,
             out=out,
-        )
+        ),
+        json_out,
+        format_soak,
     )
-    _show(r, json_out, format_soak)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from dataclasses import dataclass, field
+from dataclasses import KW_ONLY, dataclass, field
 from typing import Any, Literal
 
 from assistd.arms.base import Arm
@@ -120,21 +120,15 @@ class ExecutionReport:
         return "\n".join(lines)
 
 
+@dataclass(eq=False)
 class Executor:
     """Runs grounded plans on one arm (see the module docstring)."""
 
-    def __init__(
-        self,
-        arm: Arm,
-        primitives: Primitives,
-        *,
-        is_clear: IsClear | None = None,
-        stop_timeout_s: float = 5.0,
-    ) -> None:
-        self.arm = arm
-        self.primitives = primitives
-        self.is_clear = is_clear
-        self.stop_timeout_s = stop_timeout_s
+    arm: Arm
+    primitives: Primitives
+    _: KW_ONLY
+    is_clear: IsClear | None = None
+    stop_timeout_s: float = 5.0
 
     async def execute(self, grounded: GroundedPlan) -> ExecutionReport:
         report = ExecutionReport()

@@ -24,7 +24,7 @@ from assistd.execution.grounded_plan import (
     Target,
 )
 from assistd.execution.motion_check import MotionCheck
-from assistd.execution.motion_plan import MotionConfig, plan_pick, plan_place
+from assistd.execution.motion_plan import MotionConfig, Spot, plan_pick, plan_place
 from assistd.execution.object_clearance import ObjectClearance
 from assistd.execution.safety_limits import SafetyLimits
 from assistd.execution.table_frame import (
@@ -260,30 +260,34 @@ class Grounder:
         opening = obj.grasp_width_mm + 2 * s.finger_clearance_mm
         others = list(rest.values())
         gx, gy = obj.grasp_xy
+
+        def at_pick(axis: float) -> tuple[float, int]:
+            return clear.nearest(gx, gy, axis, opening, others, m.grasp_height_mm)
+
+        def at_place(axis: float) -> tuple[float, int]:
+            return clear.nearest(tx, ty, axis + turn, opening, others, m.place_height_mm)
+
         best: tuple[float, float, float] | None = None
         for axis in self._grasp_axes(obj, turn):
-            at_pick = clear.finger_gap(gx, gy, axis, opening, others, m.grasp_height_mm)
-            at_place = clear.finger_gap(tx, ty, axis + turn, opening, others, m.place_height_mm)
-            score = (min(at_pick, at_place), -self._wrist_turn(axis, turn), axis)
+            score = (min(at_pick(axis)[0], at_place(axis)[0]), -self._wrist_turn(axis, turn), axis)
             best = score if best is None or score > best else best
         assert best is not None
         gap, _, axis = best
         if gap < s.object_clearance_mm:
-            pick_gap = clear.finger_gap(gx, gy, axis, opening, others, m.grasp_height_mm)
-            if pick_gap < s.object_clearance_mm:
+            nearest = at_pick(axis)
+            if nearest[0] < s.object_clearance_mm:
                 raise GroundingError(
                     f"{picking}: no grasp axis leaves room for the open fingers around object "
-                    f"{obj.id}: {clear.closest(gx, gy, axis, opening, others, m.grasp_height_mm)}"
+                    f"{obj.id}: {clear.describe(nearest)}"
                 )
             raise GroundingError(
                 f"{placing}: at ({tx:.1f}, {ty:.1f}) mm the opening fingers would reach a "
-                "neighbour: "
-                + clear.closest(tx, ty, axis + turn, opening, others, m.place_height_mm)
+                "neighbour: " + clear.describe(at_place(axis))
             )
         pick_yaw, place_yaw = math.degrees(wrap_rad(axis)), math.degrees(wrap_rad(axis + turn))
-        pick_steps = plan_pick(gx, gy, m, self.limits.table_z_mm, pick_yaw, opening)
+        pick_steps = plan_pick(Spot(gx, gy, self.limits.table_z_mm, pick_yaw), m, opening)
         seed = self._motion.check(picking, pick_steps, self.settings.ik_seed)
-        place_steps = plan_place(tx, ty, m, self.limits.table_z_mm, place_yaw, opening)
+        place_steps = plan_place(Spot(tx, ty, self.limits.table_z_mm, place_yaw), m, opening)
         self._motion.check(placing, place_steps, seed)
         pick_target = PickTarget(index, obj.id, gx, gy, pick_yaw, opening, tuple(pick_steps))
         place_target = PlaceTarget(

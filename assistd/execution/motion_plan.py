@@ -101,18 +101,23 @@ class Step:
         return f"{self.label}: {self.kind}{wide}{where} at speed {self.speed}{how}"
 
 
-def plan_pick(
-    x_mm: float,
-    y_mm: float,
-    motion: MotionConfig,
-    table_z_mm: float,
-    yaw_deg: float,
-    opening_mm: float | None = None,
-) -> list[Step]:
-    def at(height: float) -> Pose:
-        return Pose.down(x_mm, y_mm, table_z_mm + height, yaw_deg)
+@dataclass(frozen=True, slots=True)
+class Spot:
+    """Where a pick or place acts: a point of the table (mm, base frame) and the yaw of the
+    downward gripper."""
 
-    m = motion
+    x_mm: float
+    y_mm: float
+    table_z_mm: float
+    yaw_deg: float
+
+    def at(self, height_mm: float) -> Pose:
+        """The downward gripper ``height_mm`` above the table here."""
+        return Pose.down(self.x_mm, self.y_mm, self.table_z_mm + height_mm, self.yaw_deg)
+
+
+def plan_pick(spot: Spot, motion: MotionConfig, opening_mm: float | None = None) -> list[Step]:
+    m, at = motion, spot.at
     return [
         Step("open", "open", m.gripper_speed, width_mm=opening_mm),
         Step("move", "above", m.travel_speed, at(m.approach_height_mm)),
@@ -122,18 +127,8 @@ def plan_pick(
     ]
 
 
-def plan_place(
-    x_mm: float,
-    y_mm: float,
-    motion: MotionConfig,
-    table_z_mm: float,
-    yaw_deg: float,
-    opening_mm: float | None = None,
-) -> list[Step]:
-    def at(height: float) -> Pose:
-        return Pose.down(x_mm, y_mm, table_z_mm + height, yaw_deg)
-
-    m = motion
+def plan_place(spot: Spot, motion: MotionConfig, opening_mm: float | None = None) -> list[Step]:
+    m, at = motion, spot.at
     return [
         Step("move", "above", m.travel_speed, at(m.approach_height_mm)),
         Step("move", "descend", m.descend_speed, at(m.place_height_mm), linear=True),

@@ -10,18 +10,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from assistd.execution.grounded_plan import GroundingError
 from assistd.execution.table_frame import Footprint, TableObject, clearance_mm
 
 
+@dataclass(frozen=True)
 class ObjectClearance:
     """The clearance checks for one gripper's fingers and one required clearance."""
 
-    def __init__(self, finger_size_mm: tuple[float, float], object_clearance_mm: float) -> None:
-        self.finger_size_mm = finger_size_mm
-        """A finger's footprint: thickness along the closing axis, width across it."""
-        self.object_clearance_mm = object_clearance_mm
+    finger_size_mm: tuple[float, float]
+    """A finger's footprint: thickness along the closing axis, width across it."""
+    object_clearance_mm: float
 
     def _fingers(self, x: float, y: float, yaw: float, opening: float) -> list[Footprint]:
         thick, wide = self.finger_size_mm
@@ -32,20 +33,7 @@ class ObjectClearance:
             for sign in (-1.0, 1.0)
         ]
 
-    def finger_gap(
-        self,
-        x: float,
-        y: float,
-        yaw: float,
-        opening: float,
-        others: Sequence[TableObject],
-        jaw_mm: float,
-    ) -> float:
-        """The smallest clearance between the open fingers and any object they reach down
-        to (taller than the jaws' height ``jaw_mm``); inf when there is none."""
-        return self._nearest(x, y, yaw, opening, others, jaw_mm)[0]
-
-    def _nearest(
+    def nearest(
         self,
         x: float,
         y: float,
@@ -54,6 +42,9 @@ class ObjectClearance:
         others: Sequence[TableObject],
         jaw_mm: float,
     ) -> tuple[float, int]:
+        """The smallest clearance between the open fingers and any object they reach down
+        to (taller than the jaws' height ``jaw_mm``), and that object's id; (inf, -1) when
+        there is none."""
         return min(
             (
                 (clearance_mm(finger.corners(), other.footprint.corners()), other.id)
@@ -64,16 +55,9 @@ class ObjectClearance:
             default=(math.inf, -1),
         )
 
-    def closest(
-        self,
-        x: float,
-        y: float,
-        yaw: float,
-        opening: float,
-        others: Sequence[TableObject],
-        jaw_mm: float,
-    ) -> str:
-        gap, other = self._nearest(x, y, yaw, opening, others, jaw_mm)
+    def describe(self, nearest: tuple[float, int]) -> str:
+        """What is too close about a :meth:`nearest` answer."""
+        gap, other = nearest
         if gap < 0:
             return f"a finger would overlap object {other} by {-gap:.1f} mm"
         return (

@@ -22,6 +22,7 @@ from assistd.errors import ArmError
 from assistd.execution.clearance_guard import ClearanceGuard, IsClear
 from assistd.execution.motion_plan import (
     MotionConfig,
+    Spot,
     Step,
     plan_pick,
     plan_place,
@@ -110,10 +111,7 @@ class Primitives:
         yaw_deg: float | None = None,
         opening_mm: float | None = None,
     ) -> list[Step]:
-        yaw = self.motion.gripper_yaw_deg if yaw_deg is None else yaw_deg
-        return self._checked(
-            plan_pick(x_mm, y_mm, self.motion, self.limits.table_z_mm, yaw, opening_mm)
-        )
+        return self._checked(plan_pick(self._spot(x_mm, y_mm, yaw_deg), self.motion, opening_mm))
 
     def plan_place(
         self,
@@ -122,10 +120,11 @@ class Primitives:
         yaw_deg: float | None = None,
         opening_mm: float | None = None,
     ) -> list[Step]:
+        return self._checked(plan_place(self._spot(x_mm, y_mm, yaw_deg), self.motion, opening_mm))
+
+    def _spot(self, x_mm: float, y_mm: float, yaw_deg: float | None) -> Spot:
         yaw = self.motion.gripper_yaw_deg if yaw_deg is None else yaw_deg
-        return self._checked(
-            plan_place(x_mm, y_mm, self.motion, self.limits.table_z_mm, yaw, opening_mm)
-        )
+        return Spot(x_mm, y_mm, self.limits.table_z_mm, yaw)
 
     def _checked(self, steps: list[Step]) -> list[Step]:
         for step in steps:

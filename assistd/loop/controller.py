@@ -34,7 +34,7 @@ import asyncio
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, TypedDict
 
 from assistd.channels import Channel
 from assistd.errors import AssistdError, ChannelClosed
@@ -54,6 +54,9 @@ from assistd.types import (
     PlaceAction,
     Plan,
 )
+
+if TYPE_CHECKING:
+    from typing_extensions import Unpack  # typing's from Python 3.11
 
 log = get_logger("assistd.controller")
 
@@ -130,6 +133,14 @@ class ControllerStats:
         self.decisions += 1
         self.by_status[decision.status.value] = self.by_status.get(decision.status.value, 0) + 1
         self.planner_calls += decision.planner_calls
+
+
+class _Details(TypedDict, total=False):
+    """What a decision records besides its event, status and start (see ``_decision``)."""
+
+    result: PlanResult | None
+    reason: str | None
+    outcome: Outcome | None
 
 
 def referenced_ids(plan: Plan) -> set[int]:
@@ -418,21 +429,12 @@ class Controller:
             self.on_phase("monitoring")
 
     async def _record(
-        self,
-        event_id: str,
-        status: DecisionStatus,
-        started: float,
-        *,
-        result: PlanResult | None = None,
-        reason: str | None = None,
-        outcome: Outcome | None = None,
+        self, event_id: str, status: DecisionStatus, started: float, **details: Unpack[_Details]
     ) -> Decision:
         await self._written()
         if self._undecided is not None and self._undecided[0] == event_id:
             self._undecided = None
-        decision = self._decision(
-            event_id, status, started, result=result, reason=reason, outcome=outcome
-        )
+        decision = self._decision(event_id, status, started, **details)
         self.stats.add(decision)
         await self.sink.decision(decision)
         self.on_decision(decision)
@@ -440,15 +442,9 @@ class Controller:
         return decision
 
     def _decision(
-        self,
-        event_id: str,
-        status: DecisionStatus,
-        started: float,
-        *,
-        result: PlanResult | None = None,
-        reason: str | None = None,
-        outcome: Outcome | None = None,
+        self, event_id: str, status: DecisionStatus, started: float, **details: Unpack[_Details]
     ) -> Decision:
+        result = details.get("result")
         plan = result.plan if result is not None else None
         return Decision(
             event_id=event_id,
@@ -456,13 +452,13 @@ class Controller:
             planner=result.planner if result is not None else self.planner.name,
             planner_calls=result.planner_calls if result is not None else 0,
             status=status,
-            rejection_reason=reason
+            rejection_reason=details.get("reason")
             if status
             not in (DecisionStatus.EXECUTED, DecisionStatus.DRY_RUN, DecisionStatus.EXECUTING)
             else None,
             goal=plan.goal if plan is not None else None,
             actions=list(plan.actions) if plan is not None else [],
-            verification=outcome,
+            verification=details.get("outcome"),
             latency_s=round(time.monotonic() - started, 6),
             prompt_version=result.prompt_version if result is not None else None,
         )

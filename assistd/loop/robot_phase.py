@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -68,29 +69,26 @@ def arm_chains_m(
     return chains
 
 
+@dataclass(eq=False)
 class RobotPhase:
-    def __init__(
-        self,
-        config: Config,
-        arm: Arm,
-        calibration: Calibration,
-        parser: Parser,
-        tap: FrameTap,
-        watch: HumanWatch,
-    ) -> None:
-        self.config = config
-        self.arm = arm
-        self.calibration = calibration
-        self.parser = parser
-        self.tap = tap
-        self.watch = watch
-        limits = SafetyLimits.from_workspace(calibration.workspace, config.safety)
+    config: Config
+    arm: Arm
+    calibration: Calibration
+    parser: Parser
+    tap: FrameTap
+    watch: HumanWatch
+    primitives: Primitives = field(init=False)
+    executor: Executor = field(init=False)
+    _grounders: dict[Intrinsics, Grounder] = field(init=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        config = self.config
+        limits = SafetyLimits.from_workspace(self.calibration.workspace, config.safety)
         self.primitives = Primitives.from_config(
-            arm, limits, config.safety, MotionConfig.from_config(config.arm)
+            self.arm, limits, config.safety, MotionConfig.from_config(config.arm)
         )
-        guard = watch.is_clear if config.safety.pause_on_human_motion else None
-        self.executor = Executor(arm, self.primitives, is_clear=guard)
-        self._grounders: dict[Intrinsics, Grounder] = {}
+        guard = self.watch.is_clear if config.safety.pause_on_human_motion else None
+        self.executor = Executor(self.arm, self.primitives, is_clear=guard)
 
     def grounder(self, intrinsics: Intrinsics) -> Grounder:
         """One grounder per camera model: a live camera's intrinsics come with its frames."""

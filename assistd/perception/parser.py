@@ -50,24 +50,17 @@ class ParseResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
+@dataclass(eq=False)
 class Parser:
     """Segmentation, measurement, symbol reading and numbering of one frame."""
 
-    def __init__(
-        self,
-        config: PerceptionConfig,
-        segmenter: Segmenter,
-        prior: TablePlane,
-        reader: SymbolReader,
-        workspace: Calibration | None = None,
-    ) -> None:
-        self.config = config
-        self.segmenter = segmenter
-        self.prior = prior
-        self.reader = reader
-        self.workspace = workspace
-        """When set, only objects standing inside its envelope are objects (the arm at its
-        observation pose, the person's sleeve at the table's edge are not)."""
+    config: PerceptionConfig
+    segmenter: Segmenter
+    prior: TablePlane
+    reader: SymbolReader
+    workspace: Calibration | None = None
+    """When set, only objects standing inside its envelope are objects (the arm at its
+    observation pose, the person's sleeve at the table's edge are not)."""
 
     def _in_workspace(self, obj: MeasuredObject) -> bool:
         if obj.size_m[2] * 1000.0 > self.config.max_object_height_mm:

@@ -40,11 +40,11 @@ from assistd.perception.glyph_features import (
     turn_features,
     underline_offset,
 )
+from assistd.symbols import SYMBOLS as SYMBOLS  # the alphabet it reads, re-exported
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
 
-SYMBOLS: tuple[str, ...] = (*"0123456789", "+", "-", "*", "/", "=")
 REJECT = "reject"
 """The network's sixteenth class: not a symbol as it lies (blank, a letter, a turned digit)."""
 FILE_NAMES: dict[str, str] = {s: s for s in "0123456789"} | {

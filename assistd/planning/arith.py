@@ -12,31 +12,25 @@ from __future__ import annotations
 from dataclasses import dataclass
 from fractions import Fraction
 
-DIGITS = frozenset("0123456789")
-OPERATORS = frozenset("+-*/")
-SYMBOLS = DIGITS | OPERATORS | {"="}
-
-_GLYPHS = {
-    "×": "*",
-    "x": "*",
-    "X": "*",
-    "·": "*",
-    "÷": "/",
-    ":": "/",
-    "−": "-",
-    "–": "-",
-}
-"""Printed or typed forms a symbol reader may return, mapped to the internal symbols."""
+from assistd.symbols import DIGITS, GLYPHS, OPERATORS, SYMBOLS
+from assistd.types import WaitCode
 
 
 class ExpressionError(ValueError):
-    """The symbols do not form an arithmetic expression; the message says why."""
+    """The symbols do not form an arithmetic expression; the message says why, and
+    ``wait_code`` what a planner waiting on it means: still being written (``not_finished``),
+    complete but without a value (``no_valid_completion``), or not an expression
+    (``ambiguous``)."""
+
+    def __init__(self, message: str, wait_code: WaitCode = "ambiguous") -> None:
+        super().__init__(message)
+        self.wait_code: WaitCode = wait_code
 
 
 def normalise(symbol: str) -> str | None:
     """The internal symbol for a reader's output, or None when it is not one of ours."""
     text = symbol.strip()
-    text = _GLYPHS.get(text, text)
+    text = GLYPHS.get(text, text)
     return text if text in SYMBOLS else None
 
 
@@ -64,7 +58,7 @@ class _Parser:
             op = self.tokens[pos]
             rhs, pos = self._signed(pos + 1)
             if op == "/" and rhs == 0:
-                raise ExpressionError("division by zero")
+                raise ExpressionError("division by zero", "no_valid_completion")
             value = value * rhs if op == "*" else value / rhs
         return value, pos
 
@@ -76,7 +70,7 @@ class _Parser:
 
     def _number(self, pos: int) -> tuple[Fraction, int]:
         if pos >= len(self.tokens):
-            raise ExpressionError("the expression ends with an operator")
+            raise ExpressionError("the expression ends with an operator", "not_finished")
         token = self.tokens[pos]
         if not token.isdigit():
             raise ExpressionError(f"expected a number at symbol {pos + 1}, found {token!r}")
@@ -99,7 +93,7 @@ def tokenize(symbols: str) -> list[str]:
 def evaluate(lhs: str) -> Fraction:
     """The exact value of a left-hand side such as ``"12+3*4"``."""
     if not lhs:
-        raise ExpressionError("nothing stands left of '='")
+        raise ExpressionError("nothing stands left of '='", "not_finished")
     tokens = tokenize(lhs)
     if not any(t.isdigit() for t in tokens):
         raise ExpressionError("the left of '=' has no number")

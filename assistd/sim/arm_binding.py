@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -106,24 +106,17 @@ def _v(a: npt.NDArray[np.float64]) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
+@dataclass(eq=False)
 class ArmBinding:
     """What :func:`bind_arm` set up: the hooks, the clock, and the primitive source."""
 
-    def __init__(
-        self,
-        scene: SimScene,
-        emulator: MyCobot280Emulator,
-        hooks: WorldHooks,
-        clock: SceneClock,
-        look: ArmLook,
-    ) -> None:
-        self.scene = scene
-        self.emulator = emulator
-        self.hooks = hooks
-        self.clock = clock
-        self.look = look
-        self._moved_at = -float("inf")
-        """Wall time (monotonic) at which a frame last saw the arm moving."""
+    scene: SimScene
+    emulator: MyCobot280Emulator
+    hooks: WorldHooks
+    clock: SceneClock
+    look: ArmLook
+    _moved_at: float = field(default=-float("inf"), init=False)
+    """Wall time (monotonic) at which a frame last saw the arm moving."""
 
     def watch(self, _t: float) -> None:
         """A before-frame hook: note when the arm moves."""

@@ -19,15 +19,30 @@ Face = tuple[FloatArray, FloatArray]
 """Vertices (N×3, base frame) and the outward unit normal."""
 
 
-def box_faces(box: Box) -> list[Face]:
+CUBE_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+"""The corners of the cube [-1, 1]³; index bits: 4 = +x, 2 = +y, 1 = +z."""
+
+
+def box_axes(box: Box) -> FloatArray:
+    """3×3: the box's own axes (``rotation`` when given, else turned ``yaw`` about z)."""
     if box.rotation is not None:
-        axes = np.asarray(box.rotation, dtype=np.float64)
-    else:
-        c, s = math.cos(box.yaw), math.sin(box.yaw)
-        axes = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return np.asarray(box.rotation, dtype=np.float64)
+    c, s = math.cos(box.yaw), math.sin(box.yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def box_corners(box: Box, axes: FloatArray | None = None) -> FloatArray:
+    """8×3: the box's corners, base frame, indexed as :data:`CUBE_CORNERS` in its own ``axes``."""
+    if axes is None:
+        axes = box_axes(box)
     half = np.asarray(box.size, dtype=np.float64) / 2
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    corners = np.asarray(box.centre) + (signs * half) @ axes.T
+    corners: FloatArray = np.asarray(box.centre) + (CUBE_CORNERS * half) @ axes.T
+    return corners
+
+
+def box_faces(box: Box) -> list[Face]:
+    axes = box_axes(box)
+    corners = box_corners(box, axes)
     # Corner index bits: 4 = +x, 2 = +y, 1 = +z (in the box's own axes).
     quads = [
         ((0, 1, 3, 2), -axes[:, 0]),

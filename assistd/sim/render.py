@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -55,6 +55,17 @@ def glyph_texture(
     return print_top(symbol, face, block_print, size)
 
 
+def _warp(
+    texture: npt.NDArray[Any], corners: F32, local: FloatArray, size: tuple[int, int]
+) -> npt.NDArray[Any]:
+    """``texture`` mapped by the homography that takes its ``corners`` to ``local`` (pixels in
+    an image of ``size``, width × height)."""
+    homography = cv2.getPerspectiveTransform(corners, local.astype(np.float32))
+    return cv2.warpPerspective(
+        texture, homography, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+
+
 # --- the renderer ---------------------------------------------------------------------------
 
 
@@ -75,8 +86,11 @@ def simulated_intrinsics(calibration: Calibration, intrinsics: Intrinsics | None
     return (intrinsics or calibration.intrinsics or D435I_COLOR_640X480).undistorted()
 
 
-class Renderer:
-    """Renders a :class:`~assistd.sim.world.World` (plus primitives) as a :class:`Frame`."""
+class RendererBase:
+    """What a simulated camera is built from — calibration, camera model, noise and seed —
+    resolved alike for :class:`Renderer` and
+    :class:`~assistd.sim.render_process.RenderProcess` (a render process must answer the
+    same as its renderer); :meth:`_start` then builds the rest."""
 
     def __init__(
         self,
@@ -90,7 +104,18 @@ class Renderer:
         self.intrinsics = simulated_intrinsics(calibration, intrinsics)
         self.noise = noise if noise is not None else NoiseModel()
         self.seed = seed
-        k = self.intrinsics
+        self._start()
+
+    def _start(self) -> None:
+        """Build what renders with these settings (called once, by ``__init__``)."""
+        raise NotImplementedError
+
+
+class Renderer(RendererBase):
+    """Renders a :class:`~assistd.sim.world.World` (plus primitives) as a :class:`Frame`."""
+
+    def _start(self) -> None:
+        calibration, k = self.calibration, self.intrinsics
         self._w, self._h = k.width, k.height
         self._rx = ((np.arange(k.width) - k.ppx) / k.fx).astype(np.float32)
         self._ry = ((np.arange(k.height) - k.ppy) / k.fy).astype(np.float32)
@@ -107,7 +132,7 @@ class Renderer:
             )
         }
         self._build_static()
-        self._sensor = SensorNoise(self.noise, seed, k.width, k.height, k.fx)
+        self._sensor = SensorNoise(self.noise, self.seed, k.width, k.height, k.fx)
 
     # --- static parts -------------------------------------------------------------------
 
@@ -192,10 +217,7 @@ class Renderer:
         corners = block.corners()
         cam = corners @ self._r_cb.T + self._t_cb
         # Brightness of the lens vignette at the block (baked into the table per pixel).
-        top_cam = cam[4:].mean(axis=0)
-        u = min(max(int(top_cam[0] / top_cam[2] * self._fx + self._ppx), 0), self._w - 1)
-        v = min(max(int(top_cam[1] / top_cam[2] * self._fy + self._ppy), 0), self._h - 1)
-        vignette = float(self._vignette[v, u])
+        vignette = self._vignette_at(cam[4:].mean(axis=0))
         up_n = np.array([0.0, 0.0, 1.0])
         if float(up_n @ (self._cam_pos - corners[4])) > 0:
             texture = self._texture(block.symbol, block.color, block_print)
@@ -332,35 +354,13 @@ class Renderer:
         if abs(d) < 1e-9:
             return
         local = uv - (x0, y0)
-        mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
-        cv2.fillConvexPoly(mask, np.rint(local * 16).astype(np.int32), 1, cv2.LINE_8, 4)
-        denom = self._rx[x0:x1][None, :] * np.float32(normal[0])
-        denom = denom + self._ry[y0:y1][:, None] * np.float32(normal[1])
-        denom += np.float32(normal[2])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.float32(d) / denom
-        zroi = target.zbuf[y0:y1, x0:x1]
-        vis = mask.view(np.bool_)
-        vis &= z < zroi
-        vis &= z > NEAR_M
-        np.copyto(zroi, z, where=vis)
+        vis = self._depth_test(target, local, (x0, y0, x1, y1), normal, d)
         src = np.array(
             [[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], np.float32
         )
-        homography = cv2.getPerspectiveTransform(src, local.astype(np.float32))
-        warped = cv2.warpPerspective(
-            texture,
-            homography,
-            (x1 - x0, y1 - y0),
-            flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )
-        centre = cam.mean(axis=0)
-        u = min(max(int(centre[0] / centre[2] * self._fx + self._ppx), 0), self._w - 1)
-        v = min(max(int(centre[1] / centre[2] * self._fy + self._ppy), 0), self._h - 1)
-        shade = (_AMBIENT + _DIFFUSE * max(0.0, float(front @ _LIGHT_BASE))) * float(
-            self._vignette[v, u]
-        )
+        warped = _warp(texture, src, local, (x1 - x0, y1 - y0))
+        vignette = self._vignette_at(cam.mean(axis=0))
+        shade = (_AMBIENT + _DIFFUSE * max(0.0, float(front @ _LIGHT_BASE))) * vignette
         warped = cv2.convertScaleAbs(warped, alpha=shade)
         np.copyto(target.color[y0:y1, x0:x1], warped, where=vis[..., None])
         target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
@@ -408,6 +408,29 @@ class Renderer:
         if abs(d) < 1e-9:
             return  # the plane passes through the optical centre: seen edge-on
         local = uv - (x0, y0)
+        vis = self._depth_test(target, local, (x0, y0, x1, y1), normal, d)
+        croi = target.color[y0:y1, x0:x1]
+        if texture is None:
+            np.copyto(croi, np.array(colour, np.uint8), where=vis[..., None])
+        else:
+            n = texture.shape[0]
+            warped = _warp(texture, self._tex_src[n], local, (x1 - x0, y1 - y0))
+            if texture_gain != 1.0:
+                warped = cv2.convertScaleAbs(warped, alpha=texture_gain)
+            np.copyto(croi, warped, where=vis[..., None])
+        target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
+
+    def _depth_test(
+        self,
+        target: _Target,
+        local: FloatArray,
+        roi: tuple[int, int, int, int],
+        normal: FloatArray,
+        d: float,
+    ) -> npt.NDArray[np.bool_]:
+        """Z-test the convex polygon ``local`` (pixels from the corner of ``roi``) on the plane
+        n·X = d: write its depth where it is in front, and return those pixels."""
+        x0, y0, x1, y1 = roi
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
         cv2.fillConvexPoly(mask, np.rint(local * 16).astype(np.int32), 1, cv2.LINE_8, 4)
         # z-depth of the plane n·X = d along the ray (rx, ry, 1): z = d / (n·r).
@@ -421,23 +444,13 @@ class Renderer:
         vis &= z < zroi
         vis &= z > NEAR_M
         np.copyto(zroi, z, where=vis)
-        croi = target.color[y0:y1, x0:x1]
-        if texture is None:
-            np.copyto(croi, np.array(colour, np.uint8), where=vis[..., None])
-        else:
-            n = texture.shape[0]
-            homography = cv2.getPerspectiveTransform(self._tex_src[n], local.astype(np.float32))
-            warped = cv2.warpPerspective(
-                texture,
-                homography,
-                (x1 - x0, y1 - y0),
-                flags=cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_REPLICATE,
-            )
-            if texture_gain != 1.0:
-                warped = cv2.convertScaleAbs(warped, alpha=texture_gain)
-            np.copyto(croi, warped, where=vis[..., None])
-        target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
+        return vis
+
+    def _vignette_at(self, point: FloatArray) -> float:
+        """The lens vignette's brightness at the pixel of a camera-frame point."""
+        u = min(max(int(point[0] / point[2] * self._fx + self._ppx), 0), self._w - 1)
+        v = min(max(int(point[1] / point[2] * self._fy + self._ppy), 0), self._h - 1)
+        return float(self._vignette[v, u])
 
 
 # --- geometry helpers -----------------------------------------------------------------------

@@ -31,7 +31,7 @@ from assistd.errors import SourceError
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 from assistd.sim.primitives import Primitive
-from assistd.sim.render import Renderer, simulated_intrinsics
+from assistd.sim.render import Renderer, RendererBase
 from assistd.sim.sensor_noise import NoiseModel
 from assistd.sim.world import World
 from assistd.types import Frame, Intrinsics
@@ -41,27 +41,16 @@ log = get_logger(__name__)
 _JOIN_S = 2.0
 
 
-class RenderProcess:
+class RenderProcess(RendererBase):
     """A :class:`Renderer` running in a child process (see the module docstring)."""
 
-    def __init__(
-        self,
-        calibration: Calibration,
-        *,
-        seed: int = 0,
-        noise: NoiseModel | None = None,
-        intrinsics: Intrinsics | None = None,
-    ) -> None:
-        # The renderer's own defaults, without building its tables (tens of MB) here too.
-        self.calibration = calibration
-        self.intrinsics = simulated_intrinsics(calibration, intrinsics)
-        self.noise = noise if noise is not None else NoiseModel()
-        self.seed = seed
+    def _start(self) -> None:
+        # The renderer's own settings, without building its tables (tens of MB) here too.
         context = multiprocessing.get_context("spawn")
         self._conn, child = context.Pipe()
         self._process = context.Process(
             target=_serve,
-            args=(child, calibration, seed, self.noise, self.intrinsics),
+            args=(child, self.calibration, self.seed, self.noise, self.intrinsics),
             name="assistd-sim-render",
             daemon=True,
         )

@@ -7,7 +7,6 @@ cannot show before rendering. See docs/simulator.md.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import cv2
@@ -15,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.geometry.calibration import Calibration
+from assistd.sim.faces import CUBE_CORNERS, box_corners
 from assistd.sim.primitives import Box, Cylinder, Polygon, Primitive, Sphere
 from assistd.sim.render import NEAR_M
 from assistd.types import Intrinsics
@@ -80,7 +80,6 @@ class ViewTest:
         return [p for p, keep in zip(primitives, mask, strict=True) if keep]
 
 
-_CUBE = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
 _RING = np.array([[a, b] for a in (-1.0, 1.0) for b in (-1.0, 1.0)])
 
 
@@ -149,15 +148,9 @@ def _bound_points(prims: Sequence[Primitive], eye: FloatArray, r_cb: FloatArray)
         out[sph] = _sphere_frustum(centres, radii, eye, r_cb)
     for i, prim in enumerate(prims):
         if isinstance(prim, Box):
-            if prim.rotation is not None:
-                axes = np.asarray(prim.rotation, dtype=np.float64)
-            else:
-                c, sn = math.cos(prim.yaw), math.sin(prim.yaw)
-                axes = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
-            half = np.asarray(prim.size, dtype=np.float64) / 2
-            out[i] = np.asarray(prim.centre) + (_CUBE * half) @ axes.T
+            out[i] = box_corners(prim)
         elif isinstance(prim, Polygon):  # its (flat) bounding box bounds it
             verts = np.asarray(prim.vertices, dtype=np.float64)
             lo, hi = verts.min(axis=0), verts.max(axis=0)
-            out[i] = lo + (_CUBE + 1) / 2 * (hi - lo)
+            out[i] = lo + (CUBE_CORNERS + 1) / 2 * (hi - lo)
     return out

@@ -22,22 +22,13 @@ from assistd.geometry.calibration import Calibration
 from assistd.geometry.calibration_schema import Rect
 from assistd.sim.footprints import rect_corners, separation
 from assistd.sim.typefaces import BlockPrint
+from assistd.symbols import DISPLAY as DISPLAY
+from assistd.symbols import GLYPHS
+from assistd.symbols import OPERATORS as OPERATORS
+from assistd.symbols import SYMBOLS as SYMBOLS
 
 FloatArray = npt.NDArray[np.float64]
 
-SYMBOLS: tuple[str, ...] = (*"0123456789", "+", "-", "*", "/", "=")
-DISPLAY: dict[str, str] = {s: s for s in SYMBOLS} | {"*": "×", "/": "÷"}
-_FROM_DISPLAY: dict[str, str] = {
-    "×": "*",
-    "x": "*",
-    "X": "*",
-    "·": "*",
-    "÷": "/",
-    ":": "/",
-    "−": "-",
-    "–": "-",
-}
-OPERATORS = frozenset("+-*/")
 
 BLOCK_SIZE_M = 0.030
 BLOCK_HEIGHT_M = 0.030
@@ -52,7 +43,7 @@ def display(symbol: str) -> str:
 
 def from_display(text: str) -> str:
     """Internal symbols from a printed or typed string (``"7×8=56"`` → ``"7*8=56"``)."""
-    return "".join(_FROM_DISPLAY.get(ch, ch) for ch in text)
+    return "".join(GLYPHS.get(ch, ch) for ch in text)
 
 
 @dataclass(frozen=True, slots=True)
