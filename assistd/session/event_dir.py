@@ -28,7 +28,6 @@ so that a reader of a whole session reports that event and goes on with the othe
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,6 +44,7 @@ from assistd.planning.base import (
     PlannerPayload,
     PlanResult,
 )
+from assistd.session.layout import read_json_object
 from assistd.storage import write_image, write_json
 from assistd.types import (
     Event,
@@ -81,21 +81,7 @@ class EventDir:
 
     def response_record(self) -> dict[str, Any] | None:
         path = self.path / RESPONSE_FILE
-        return _load(path) if path.is_file() else None
-
-
-def _load(path: Path) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SessionError(f"{path}: missing") from None
-    except (OSError, ValueError) as exc:
-        raise SessionError(f"{path}: unreadable: {exc}") from exc
-    except RecursionError:
-        raise SessionError(f"{path}: unreadable: nested too deeply") from None
-    if not isinstance(data, dict):
-        raise SessionError(f"{path}: expected a JSON object")
-    return data
+        return read_json_object(path) if path.is_file() else None
 
 
 def _image_file(label: str) -> str:
@@ -250,7 +236,7 @@ def _pair(value: Any, n: int, where: str) -> tuple[float, ...]:
 
 
 def _read_objects(path: Path, masks: dict[int, np.ndarray[Any, Any]]) -> ObjectMap:
-    data = _load(path / OBJECTS_FILE)
+    data = read_json_object(path / OBJECTS_FILE)
     if data.get("format") != FORMAT:
         raise SessionError(f"{path / OBJECTS_FILE}: unsupported format {data.get('format')!r}")
     objects: dict[int, ObjectInstance] = {}
@@ -290,7 +276,7 @@ def read_event_dir(path: Path) -> EventDir:
     """Read an event directory back; SessionError names the file that is wrong."""
     if not path.is_dir():
         raise SessionError(f"{path}: not an event directory")
-    meta = _load(path / EVENT_FILE)
+    meta = read_json_object(path / EVENT_FILE)
     if meta.get("format") != FORMAT:
         raise SessionError(f"{path / EVENT_FILE}: unsupported format {meta.get('format')!r}")
     images: list[tuple[str, bytes]] = []

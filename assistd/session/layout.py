@@ -22,6 +22,12 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+from typing import Any
+
+from assistd.errors import SessionError
+
 SESSION_FILE = "session.json"
 CONFIG_FILE = "config.json"
 VERSIONS_FILE = "versions.json"
@@ -42,3 +48,19 @@ PLAN_FILE = "plan.json"
 EXECUTION_FILE = "execution.json"
 REPORT_FILE = "report.html"
 FORMAT_VERSION = 1
+
+
+def read_json_object(path: Path) -> dict[str, Any]:
+    """The JSON object in ``path``, else a SessionError naming the file: missing, unreadable,
+    nested too deeply, or not an object."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SessionError(f"{path}: missing") from None
+    except (OSError, ValueError) as exc:
+        raise SessionError(f"{path}: unreadable: {exc}") from exc
+    except RecursionError:
+        raise SessionError(f"{path}: unreadable: nested too deeply") from None
+    if not isinstance(data, dict):
+        raise SessionError(f"{path}: expected a JSON object")
+    return data

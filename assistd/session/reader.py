@@ -29,29 +29,17 @@ class SessionReader:
         manifest = root / layout.SESSION_FILE
         if not manifest.is_file():
             raise SessionError(f"{root}: not a session directory (no {layout.SESSION_FILE})")
-        self.manifest: dict[str, Any] = self._load_json(manifest)
+        self.manifest: dict[str, Any] = layout.read_json_object(manifest)
         if self.manifest.get("format") != layout.FORMAT_VERSION:
             raise SessionError(
                 f"{manifest}: unsupported session format {self.manifest.get('format')!r}"
             )
 
-    @staticmethod
-    def _load_json(path: Path) -> dict[str, Any]:
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise SessionError(f"{path}: unreadable: {exc}") from exc
-        except RecursionError:
-            raise SessionError(f"{path}: unreadable: nested too deeply") from None
-        if not isinstance(data, dict):
-            raise SessionError(f"{path}: expected a JSON object")
-        return data
-
     def config(self) -> dict[str, Any]:
-        return self._load_json(self.root / layout.CONFIG_FILE)
+        return layout.read_json_object(self.root / layout.CONFIG_FILE)
 
     def versions(self) -> dict[str, Any]:
-        return self._load_json(self.root / layout.VERSIONS_FILE)
+        return layout.read_json_object(self.root / layout.VERSIONS_FILE)
 
     def decisions(self, *, lines: bool = False) -> list[Decision]:
         """Each event's decision: its last line in ``decisions.jsonl``, in the order the
