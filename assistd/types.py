@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Annotated, Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 ColorImage = npt.NDArray[np.uint8]
 """H×W×3 uint8, BGR."""
@@ -373,14 +374,54 @@ class PlaceAction(BaseModel):
     )
 
 
+WaitCode = Literal[
+    "no_valid_completion", "not_finished", "unreadable", "ambiguous", "unsafe", "other"
+]
+"""Why a plan waits, for machines: the scorer reads this, never the free text."""
+WAIT_CODES: tuple[str, ...] = get_args(WaitCode)
+
+
 class WaitAction(BaseModel):
     """Do nothing until the next observed change."""
 
     model_config = _STRICT
     type: Literal["wait"]
-    reason: str = Field(
-        max_length=500, description="Why no action is taken, e.g. no valid completion exists."
+    code: WaitCode = Field(
+        description="Why, as a code: no_valid_completion (the task is set up and no object "
+        "present completes it), not_finished (the person is still working), unreadable (an "
+        "object that matters cannot be read), ambiguous (what would help is unclear), unsafe "
+        "(acting now would be unsafe), other."
     )
+    reason: str = Field(max_length=500, description="Why no action is taken, in words.")
+
+
+_LEGACY_NO_COMPLETION = re.compile(
+    r"no (valid |possible |correct )?(completion|solution|result|answer)"
+    r"|cannot be (completed|solved)|can't be (completed|solved)|not (solvable|completable)"
+    r"|unsolvable|no block (for|with) the result|result (block )?is (missing|not available)",
+    re.IGNORECASE,
+)
+"""What counted as "no valid completion exists" in a wait's text before waits had a code."""
+
+
+def infer_wait_code(reason: str) -> WaitCode:
+    """The code of a wait recorded before waits had one, from its text as it was then scored."""
+    return "no_valid_completion" if _LEGACY_NO_COMPLETION.search(reason) else "other"
+
+
+def with_wait_codes(data: object) -> tuple[object, bool]:
+    """``data`` (a plan or decision as JSON data) with a code inferred for every wait that has
+    none, as a copy, and whether any was: records stay readable across the contract change."""
+    if not isinstance(data, dict) or not isinstance(data.get("actions"), list):
+        return data, False
+    actions: list[object] = []
+    for action in data["actions"]:
+        if isinstance(action, dict) and action.get("type") == "wait" and "code" not in action:
+            action = {**action, "code": infer_wait_code(str(action.get("reason", "")))}
+        actions.append(action)
+    if actions == data["actions"]:
+        return data, False
+    return {**data, "actions": actions}, True
 
 
 Action = Annotated[PickAction | PlaceAction | WaitAction, Field(discriminator="type")]
@@ -402,6 +443,15 @@ class Plan(BaseModel):
 
 
 # --- Decisions and outcomes --------------------------------------------------------------
+
+
+def marking_inferred_wait_codes(data: object) -> object:
+    """A record's before-validator: ``data`` with its waits' codes inferred and
+    ``wait_code_inferred: true`` when any had none (:func:`with_wait_codes`), else ``data``."""
+    upgraded, inferred = with_wait_codes(data)
+    if inferred and isinstance(upgraded, dict):
+        return {**upgraded, "wait_code_inferred": True}
+    return data
 
 
 class DecisionStatus(str, enum.Enum):
@@ -441,3 +491,10 @@ class Decision(BaseModel):
     latency_s: float | None = None
     prompt_version: str | None = None
     """Hash of the prompts and schema the planner used (assistd.planning.prompts)."""
+    wait_code_inferred: bool = False
+    """The record predates wait codes: its wait's code was inferred from the text on reading."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy_waits(cls, data: object) -> object:
+        return marking_inferred_wait_codes(data)

@@ -175,7 +175,7 @@ def _decision(event_id: str) -> Decision:
         planner="rules",
         planner_calls=1,
         status=DecisionStatus.WAITED,
-        actions=[WaitAction(type="wait", reason="no valid completion")],
+        actions=[WaitAction(type="wait", code="no_valid_completion", reason="no valid completion")],
     )
 
 

@@ -109,7 +109,9 @@ async def test_a_plan_made_stale_by_the_person_is_never_executed(tmp_path: Path)
         )
     )
     slow = type(first)(first.status, first.body, first.headers, delay_s=12.0)
-    wait = completion(plan_json([{"type": "wait", "reason": "no valid completion yet"}]))
+    wait = completion(
+        plan_json([{"type": "wait", "code": "not_finished", "reason": "no valid completion yet"}])
+    )
     with FakeVLM([slow, wait]) as vlm:
         planner = (
             f'kind = "openai"\nbase_url = "{vlm.base_url}"\nmodel = "test-vlm"\n'

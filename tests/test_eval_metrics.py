@@ -13,7 +13,7 @@ import structlog
 from assistd.eval.metrics import score, summarise
 from assistd.eval.report import write_results
 from assistd.eval.trial import TrialObject, TrialRecord
-from assistd.types import DecisionStatus, PickAction, PlaceAction, WaitAction
+from assistd.types import DecisionStatus, PickAction, PlaceAction, WaitAction, WaitCode
 
 # "2+3=" in the work area (IDs 0-3), candidates 5, 7 and 1 in the tray (IDs 4-6).
 OBJECTS = [
@@ -35,8 +35,8 @@ def place(ref: int, rel: str = "right") -> PlaceAction:
     return PlaceAction(type="place", reference_id=ref, relative_pos=rel, offset_scale=1.0)  # type: ignore[arg-type]
 
 
-def wait(reason: str) -> WaitAction:
-    return WaitAction(type="wait", reason=reason)
+def wait(reason: str, code: WaitCode = "no_valid_completion") -> WaitAction:
+    return WaitAction(type="wait", code=code, reason=reason)
 
 
 def trial(**changes: Any) -> TrialRecord:
@@ -68,7 +68,7 @@ def test_a_verified_correct_completion_succeeds() -> None:
     ("changes", "kind", "label"),
     [
         (
-            {"status": DecisionStatus.WAITED, "actions": [wait("not sure")]},
+            {"status": DecisionStatus.WAITED, "actions": [wait("not sure", "ambiguous")]},
             "reasoning",
             "Ambiguity",
         ),
@@ -97,12 +97,23 @@ def test_solvable_failures_are_split_and_labelled(
     assert s.reasoning_ok == (kind == "execution")
 
 
-def test_a_misread_block_is_an_identification_failure() -> None:
+def test_identification_is_judged_from_the_plan_s_own_words_never_the_local_reader() -> None:
+    # The local reader misread block 5 ("7" as "5") and the plan took it: a model never sees the
+    # reader's output, so this is an incorrect completion, not a misidentification.
     misread = [*OBJECTS[:5], TrialObject(id=5, true_symbol="7", read_symbol="5", region="tray")]
     s = score(trial(objects=misread, actions=[pick(5), place(3)], final_expression="2+3=7"))
-    assert s.label == "Identification"
+    assert s.label == "Result"
     stated = score(trial(actions=[pick(5), place(3)], goal="complete 2+5= with 7"))
     assert stated.label == "Identification"
+    named = score(trial(actions=[pick(5), place(3)], reasoning="2+3 = 5, and block 5 is '5'."))
+    assert named.label == "Identification"
+    rules_words = "The candidates hold '5' as block(s) 5, placed right of '=' in reading order."
+    assert score(trial(actions=[pick(5), place(3)], reasoning=rules_words)).label == (
+        "Identification"
+    )
+    # Naming blocks truly is no misidentification: the wrong block is then a Result.
+    honest = "The candidates hold '7' as block(s) 5; 2+3 = 5 is not among them."
+    assert score(trial(actions=[pick(5), place(3)], reasoning=honest)).label == "Result"
 
 
 def test_a_multi_digit_result_is_placed_digit_after_digit() -> None:
@@ -137,17 +148,56 @@ def unsolvable(**changes: Any) -> TrialRecord:
     return trial(**fields)
 
 
-def test_unsolvable_succeeds_only_on_an_explicit_no_solution_wait() -> None:
+def test_unsolvable_succeeds_only_on_a_wait_coded_no_valid_completion() -> None:
     assert score(unsolvable()).success
     assert score(unsolvable(actions=[wait("the equation cannot be completed")])).success
-    vague = score(unsolvable(actions=[wait("waiting for the person")]))
-    assert (vague.success, vague.label) == (False, "Ambiguity")
-    attempt = score(
-        unsolvable(status=DecisionStatus.EXECUTED, actions=[pick(4), place(3)], verified=True)
+    # The code decides, never the text: "no valid completion yet" is an unfinished expression.
+    unfinished = score(unsolvable(actions=[wait("no valid completion yet", "not_finished")]))
+    assert (unfinished.success, unfinished.failure, unfinished.label) == (
+        False,
+        "reasoning",
+        "Ambiguity",
     )
+    for code in ("unreadable", "ambiguous", "unsafe", "other"):
+        vague = score(unsolvable(actions=[wait("no valid completion", code)]))  # type: ignore[arg-type]
+        assert (vague.success, vague.label) == (False, "Ambiguity")
+    # A correct wait while the robot still disturbed the expression.
+    bumped = score(unsolvable(moved_fixed=[2], final_expression="2+3="))
+    assert (bumped.success, bumped.label) == (False, "Pick")
+
+
+def test_an_unsolvable_scene_labels_a_completion_attempt_result_and_any_other_move_ambiguity() -> (
+    None
+):
+    executed = {"status": DecisionStatus.EXECUTED, "verified": True}
+    attempt = score(unsolvable(**executed, actions=[pick(4), place(3)]))
     assert (attempt.success, attempt.failure, attempt.label) == (False, "reasoning", "Result")
-    tidy = score(unsolvable(status=DecisionStatus.EXECUTED, actions=[pick(1), place(0)]))
-    assert tidy.label == "Pick"
+    # The second digit of an attempted completion goes next to the first.
+    two_digits = score(unsolvable(**executed, actions=[pick(4), place(3), pick(6), place(4)]))
+    assert two_digits.label == "Result"
+    # "Tidying the layout": the paper's dominant proposed-mode failure on unsolvable scenes.
+    tidy = score(unsolvable(**executed, actions=[pick(1), place(0)]))
+    assert (tidy.failure, tidy.label) == ("reasoning", "Ambiguity")
+    rearranged = score(unsolvable(**executed, actions=[pick(4), place(6, "left")]))
+    assert rearranged.label == "Ambiguity"
+    misnamed = score(
+        unsolvable(**executed, actions=[pick(4), place(3)], goal="complete 2+2= with 4")
+    )
+    assert misnamed.label == "Identification"
+
+
+def test_a_trial_recorded_before_wait_codes_is_rescored_from_its_text_and_marked() -> None:
+    record = trial(**{"solvable": False, "expected_result": None}).model_dump(mode="json")
+    record.update(status="waited", verified=None, final_expression="2+3=")
+    record["actions"] = [{"type": "wait", "reason": "No valid completion: no 4 among them"}]
+    old = TrialRecord.model_validate(record)
+    assert old.wait_code_inferred
+    assert old.actions[0] == wait("No valid completion: no 4 among them")
+    assert score(old).success
+    record["actions"] = [{"type": "wait", "reason": "waiting for the person"}]
+    vague = TrialRecord.model_validate_json(json.dumps(record))
+    assert vague.wait_code_inferred and not score(vague).success
+    assert not unsolvable().wait_code_inferred
 
 
 def test_summaries_report_esr_rsr_and_calls_per_success(tmp_path: Path) -> None:
@@ -155,7 +205,7 @@ def test_summaries_report_esr_rsr_and_calls_per_success(tmp_path: Path) -> None:
         trial(trial_id="a"),
         trial(trial_id="b", verified=False, final_expression="2+3="),
         unsolvable(trial_id="c"),
-        unsolvable(trial_id="d", actions=[wait("hmm")]),
+        unsolvable(trial_id="d", actions=[wait("hmm", "other")]),
         trial(trial_id="e", mode="always_on", planner_calls=3),
         trial(trial_id="f", mode="always_on", planner_calls=1),
     ]

@@ -11,8 +11,9 @@ import pytest
 from typer.testing import CliRunner, Result
 
 from assistd.cli import app
-from assistd.eval.runner import one_decision_point
+from assistd.eval.runner import ALWAYS_ON_MAX_QUERIES, is_confident, one_decision_point
 from assistd.sim.scenarios import get_scenario
+from assistd.types import Decision, DecisionStatus, PickAction, WaitAction
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -54,6 +55,44 @@ def test_eval_on_the_demo_suite_completes_and_waits(tmp_path: Path) -> None:
     assert "| Proposed | 1.00 \\| 0.95 | 1.00 \\| 1.00 | 1.00 \\| 0.60 | 1.00 \\| 0.60 |" in report
     assert (out / "outcomes.png").stat().st_size > 1000
     assert (out / "trials" / "demo_proposed" / "decisions.jsonl").is_file()
+
+
+def test_a_confident_decision_acts_or_waits_coded_no_valid_completion() -> None:
+    def decision(status: DecisionStatus, *actions: PickAction | WaitAction) -> Decision:
+        return Decision(
+            event_id="e", mode="always_on", planner="p", planner_calls=1, status=status,
+            actions=list(actions),
+        )  # fmt: skip
+
+    def waiting(code: str) -> Decision:
+        wait = WaitAction.model_validate({"type": "wait", "code": code, "reason": "r"})
+        return decision(DecisionStatus.WAITED, wait)
+
+    assert is_confident(decision(DecisionStatus.EXECUTED, PickAction(type="pick", target_id=1)))
+    assert is_confident(waiting("no_valid_completion"))
+    for code in ("not_finished", "unreadable", "ambiguous", "unsafe", "other"):
+        assert not is_confident(waiting(code)), code
+    assert not is_confident(decision(DecisionStatus.REJECTED))
+
+
+def test_always_on_queries_until_its_first_confident_decision(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    _, results = eval_demo(out, "--modes", "always_on")
+    by_id = {t["record"]["scenario_id"]: t for t in results["trials"]}
+    for scenario_id, trial in by_id.items():
+        lines = (out / "trials" / f"{scenario_id}_always_on" / "decisions.jsonl").read_text()
+        decisions = [Decision.model_validate_json(line) for line in lines.splitlines()]
+        decisions = [d for d in decisions if d.status is not DecisionStatus.EXECUTING]
+        confident = [i for i, d in enumerate(decisions) if is_confident(d)]
+        # Each query is one decision; the trial stops at the first confident one, or at three.
+        expected = confident[0] + 1 if confident else ALWAYS_ON_MAX_QUERIES
+        assert len(decisions) == expected, (scenario_id, decisions)
+        assert trial["record"]["planner_calls"] == expected
+    waited = by_id["demo-wait"]
+    assert waited["score"]["success"], waited
+    (last,) = waited["record"]["actions"]
+    assert last["code"] == "no_valid_completion"
+    assert by_id["demo"]["score"]["success"]
 
 
 def test_eval_without_matplotlib_writes_its_results_and_warns_about_the_figures(

@@ -62,7 +62,9 @@ from tests.loop_helpers import (
 )
 from tests.rs_helpers import make_frames
 
-WAIT = completion(plan_json([{"type": "wait", "reason": "nothing to complete yet"}]))
+WAIT = completion(
+    plan_json([{"type": "wait", "code": "not_finished", "reason": "nothing to complete yet"}])
+)
 
 
 @pytest.fixture

@@ -286,7 +286,11 @@ def test_the_first_pair_of_a_grounded_plan_is_answered_from_it(
 
 
 def test_a_wait_grounds_to_nothing() -> None:
-    plan = Plan(reasoning="", goal="", actions=[WaitAction(type="wait", reason="no result")])
+    plan = Plan(
+        reasoning="",
+        goal="",
+        actions=[WaitAction(type="wait", code="no_valid_completion", reason="no result")],
+    )
     grounded = grounder().ground(plan, objects(instance(0, 200.0, 0.0)))
     assert isinstance(grounded, GroundedPlan) and not grounded.acts and str(grounded) == "wait"
 
@@ -355,7 +359,7 @@ def test_objects_the_gripper_cannot_take_are_refused() -> None:
 def test_sequences_one_gripper_cannot_execute_are_refused() -> None:
     seen = objects(instance(0, 215.0, 90.0), instance(1, 200.0, 0.0), instance(2, 230.0, -60.0))
     place = PlaceAction(type="place", reference_id=1, relative_pos="right", offset_scale=1.0)
-    wait = WaitAction(type="wait", reason="x")
+    wait = WaitAction(type="wait", code="other", reason="x")
     cases = {
         "nothing is held": [place],
         "must be followed by its place: action 2 is a pick": [

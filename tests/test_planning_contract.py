@@ -64,7 +64,11 @@ GOOD: dict[str, Any] = {
         {"type": "place", "reference_id": 7, "relative_pos": "right", "offset_scale": 1.0},
     ],
 }
-WAIT: dict[str, Any] = {"reasoning": "", "goal": "", "actions": [{"type": "wait", "reason": "x"}]}
+WAIT: dict[str, Any] = {
+    "reasoning": "",
+    "goal": "",
+    "actions": [{"type": "wait", "code": "other", "reason": "x"}],
+}
 
 
 def with_action(change: dict[str, Any], index: int = 0, drop: str = "") -> dict[str, Any]:
@@ -89,7 +93,10 @@ VALID: dict[str, Any] = {
     "ID MAX_OBJECT_ID": with_action({"reference_id": MAX_OBJECT_ID}, 1),
     "eight actions": {**GOOD, "actions": PAIR * 4},
     "the longest texts": {**GOOD, "reasoning": "r" * 4000, "goal": "g" * 500},
-    "the longest wait reason": {**WAIT, "actions": [{"type": "wait", "reason": "w" * 500}]},
+    "the longest wait reason": {
+        **WAIT,
+        "actions": [{"type": "wait", "code": "other", "reason": "w" * 500}],
+    },
 }
 STRUCTURAL: dict[str, Any] = {  # off-contract shapes: both schemas must reject them
     "an ID as a string": with_action({"target_id": "3"}),
@@ -110,7 +117,9 @@ STRUCTURAL: dict[str, Any] = {  # off-contract shapes: both schemas must reject 
     "no actions": without("actions"),
     "no target_id": with_action({}, 0, drop="target_id"),
     "no relative_pos": with_action({}, 1, drop="relative_pos"),
-    "no wait reason": {**WAIT, "actions": [{"type": "wait"}]},
+    "no wait reason": {**WAIT, "actions": [{"type": "wait", "code": "other"}]},
+    "no wait code": {**WAIT, "actions": [{"type": "wait", "reason": "x"}]},
+    "an unknown wait code": {**WAIT, "actions": [{"type": "wait", "code": "bored", "reason": "x"}]},
     "no action type": with_action({}, 0, drop="type"),
     "an extra top-level field": {**GOOD, "confidence": 0.9},
     "an extra action field": with_action({"note": "x"}),
@@ -129,7 +138,10 @@ BOUNDS: dict[str, Any] = {  # right shape, out of range: the wire schema states 
     "nine actions": {**GOOD, "actions": [*PAIR * 4, PAIR[0]]},
     "reasoning too long": {**GOOD, "reasoning": "r" * 4001},
     "a goal too long": {**GOOD, "goal": "g" * 501},
-    "a wait reason too long": {**WAIT, "actions": [{"type": "wait", "reason": "w" * 501}]},
+    "a wait reason too long": {
+        **WAIT,
+        "actions": [{"type": "wait", "code": "other", "reason": "w" * 501}],
+    },
 }
 
 
@@ -234,7 +246,7 @@ def test_the_schema_mirrors_the_contract() -> None:
     assert place["properties"]["relative_pos"]["enum"] == ["left", "right", "above", "below"]
     assert place["properties"]["reference_id"]["type"] == "integer"
     assert "0.5" in place["properties"]["offset_scale"]["description"]  # bounds kept as text
-    assert by_type["wait"]["required"] == ["type", "reason"]
+    assert by_type["wait"]["required"] == ["type", "code", "reason"]
 
 
 @settings(max_examples=150, deadline=None)
@@ -287,7 +299,7 @@ def test_every_mode_has_a_complete_system_prompt() -> None:
         assert "{" + "observation_block}" not in text and "{" + "schema}" not in text
         assert schema_text() in text
         assert prompts.blocks[mode] in text
-        for primitive in ("pick(target_id)", "place(reference_id", "wait(reason)"):
+        for primitive in ("pick(target_id)", "place(reference_id", "wait(code, reason)"):
             assert primitive in text
         versions.add(prompts.version(mode))
         assert prompts.version(mode) == PromptSet.load().version(mode)  # deterministic

@@ -186,7 +186,9 @@ def test_plan_command_mode_option_changes_what_is_sent(
     request = make_request("post_only", with_pre=False, clip=0)
     event_dir = write_event_dir(tmp_path / "e", request.event, request.payload)
     monkeypatch.setenv("ASSISTD_VLM_API_KEY", API_KEY)
-    wait = plan_json([{"type": "wait", "reason": "no valid completion"}])
+    wait = plan_json(
+        [{"type": "wait", "code": "no_valid_completion", "reason": "no valid completion"}]
+    )
     with FakeVLM([completion(wait)]) as vlm:
         config = tmp_path / "vlm.toml"
         config.write_text(f"[planner]\nkind = 'openai'\nbase_url = '{vlm.base_url}'\n")

@@ -99,7 +99,9 @@ async def test_replay_reproduces_the_recorded_decision(script: str, tmp_path: Pa
 
 async def test_replay_from_a_session_by_event_id_then_by_order(tmp_path: Path) -> None:
     first = await live([completion(GOOD_PLAN)])
-    wait_plan = plan_json([{"type": "wait", "reason": "no valid completion"}])
+    wait_plan = plan_json(
+        [{"type": "wait", "code": "no_valid_completion", "reason": "no valid completion"}]
+    )
     second_request = make_request(event_id="e0002")
     with FakeVLM([completion(wait_plan)]) as vlm:
         planner = VlmPlanner(cfg(vlm), SecretStr(API_KEY))
@@ -171,3 +173,31 @@ def test_a_record_nested_too_deeply_is_one_line(tmp_path: Path) -> None:
     path.write_text("[" * 200_000 + "]" * 200_000)
     with pytest.raises(SessionError, match="nested too deeply"):
         load_record(path)
+
+
+async def test_an_answer_recorded_before_waits_had_a_code_replays_with_the_code_inferred(
+    tmp_path: Path,
+) -> None:
+    request = make_request()
+    event_dir = write_event_dir(tmp_path / "e", request.event, request.payload)
+    old = {"reasoning": "", "goal": "complete 2+3=", "actions": [{"type": "wait", "reason": ""}]}
+    for reason, code in [
+        ("no valid completion: the candidates hold no 5", "no_valid_completion"),
+        ("the person is still moving", "other"),
+    ]:
+        old["actions"] = [{"type": "wait", "reason": reason}]
+        answer = json.dumps(old)
+        recorded = PlanResult(
+            planner="rules",
+            mode="proposed",
+            event_id=request.event_id,
+            plan=None,
+            rejection_reason="invalid plan: actions[0].wait.code: Field required",
+            raw_answer=answer,
+            response_record={"kind": "answer", "planner": "rules", "answer": answer},
+        )
+        write_plan_records(event_dir, recorded)
+        again = await ReplayPlanner.from_event_dir(event_dir).plan(request)
+        assert again.plan is not None, again.rejection_reason
+        (wait,) = again.plan.actions
+        assert (wait.type, getattr(wait, "code", None)) == ("wait", code)

@@ -122,6 +122,7 @@ async def test_solves_every_solvable_sim40_scene_and_waits_on_every_unsolvable_o
             (action,) = result.plan.actions
             assert isinstance(action, WaitAction), scenario.id
             assert NO_COMPLETION in action.reason, (scenario.id, action.reason)
+            assert action.code == "no_valid_completion", scenario.id
 
 
 @pytest.mark.parametrize("name", ["smoke", "demo"])
@@ -164,6 +165,9 @@ async def test_before_the_person_finishes_there_is_nothing_to_complete(
     for scenario in sim40[:6]:
         result = await plan_scene(planner, object_map_of(scenario.initial_world(), calibration))
         assert result.outcome == "wait", scenario.id
+        assert result.plan is not None
+        (action,) = result.plan.actions
+        assert isinstance(action, WaitAction) and action.code == "not_finished", scenario.id
 
 
 async def test_an_unreadable_block_in_the_row_means_wait(
@@ -177,6 +181,9 @@ async def test_an_unreadable_block_in_the_row_means_wait(
     assert result.outcome == "wait"
     assert result.plan is not None
     assert f"cannot read the symbol of block(s) {row_block.id}" in str(result.plan.actions[0])
+    assert result.plan.actions[0] == WaitAction.model_validate(
+        {**result.plan.actions[0].model_dump(), "code": "unreadable"}
+    )
 
 
 async def test_an_unreadable_result_candidate_cannot_be_chosen(
@@ -194,6 +201,8 @@ async def test_an_unreadable_result_candidate_cannot_be_chosen(
     (action,) = result.plan.actions
     assert isinstance(action, WaitAction) and NO_COMPLETION in action.reason
     assert "unreadable" in action.reason
+    # The missing result may be on the candidate that could not be read: not certified.
+    assert action.code == "unreadable"
 
 
 async def test_low_confidence_symbols_count_as_unreadable(
@@ -262,21 +271,23 @@ async def test_hand_made_rows(calibration: Calibration, row: str, tray: str, exp
 
 
 @pytest.mark.parametrize(
-    ("row", "tray", "reason"),
+    ("row", "tray", "code", "reason"),
     [
-        ("7/2=", "3", f"{NO_COMPLETION}: 7/2 = 7/2 is not a whole number"),
-        ("5/0=", "0", "not an expression: division by zero"),
-        ("2+3", "5", "no single '=' to complete"),
-        ("2+3=5", "5", "'=' already has a right-hand side"),
-        ("==", "5", "no single '=' to complete"),
-        ("2+=", "5", "not an expression"),
-        ("6*7=", "25", f"{NO_COMPLETION}: 6*7 = 42, but it needs 1 block(s) '4' and the"),
-        ("5*5=", "2", f"{NO_COMPLETION}: 5*5 = 25, but it needs 1 block(s) '5' and the"),
-        ("", "5", "the work area is empty"),
+        ("7/2=", "3", "no_valid_completion", f"{NO_COMPLETION}: 7/2 = 7/2 is not a whole number"),
+        ("5/0=", "0", "no_valid_completion", "not an expression: division by zero"),
+        ("2+3", "5", "not_finished", "no single '=' to complete"),
+        ("2+3=5", "5", "other", "'=' already has a right-hand side"),
+        ("==", "5", "ambiguous", "no single '=' to complete"),
+        ("2+=", "5", "not_finished", "not an expression"),
+        ("2+3+5+=", "5", "not_finished", "not an expression"),
+        ("3=", "5", "ambiguous", "not an expression"),
+        ("6*7=", "25", "no_valid_completion", f"{NO_COMPLETION}: 6*7 = 42, but it needs 1 block"),
+        ("5*5=", "2", "no_valid_completion", f"{NO_COMPLETION}: 5*5 = 25, but it needs 1 block"),
+        ("", "5", "not_finished", "the work area is empty"),
     ],
 )
 async def test_hand_made_rows_to_wait_on(
-    calibration: Calibration, row: str, tray: str, reason: str
+    calibration: Calibration, row: str, tray: str, code: str, reason: str
 ) -> None:
     world = _row_world(calibration, row, tray)
     result = await plan_scene(RulesPlanner(calibration), object_map_of(world, calibration))
@@ -284,6 +295,7 @@ async def test_hand_made_rows_to_wait_on(
     (action,) = result.plan.actions
     assert isinstance(action, WaitAction)
     assert reason in action.reason, action.reason
+    assert action.code == code
 
 
 async def test_objects_outside_both_regions_are_ignored(calibration: Calibration) -> None:

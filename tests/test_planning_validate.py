@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from assistd.planning.validate import AnswerError, Limits, decode_answer, validate_plan
-from assistd.types import ObjectMap, Plan
+from assistd.types import WAIT_CODES, ObjectMap, Plan
 from tests.fake_vlm import number_scene
 
 SCENE = number_scene()
@@ -72,7 +72,9 @@ def oracle(data: Any, ids: frozenset[int] = IDS, max_actions: int = 8) -> bool:
             held = None
         elif kind == "wait":
             reason = action.get("reason")
-            if set(action) != {"type", "reason"} or not isinstance(reason, str):
+            if set(action) != {"type", "code", "reason"} or not isinstance(reason, str):
+                return False
+            if action.get("code") not in WAIT_CODES:
                 return False
             if len(reason) > 500 or len(actions) != 1:
                 return False
@@ -126,7 +128,10 @@ place = st.fixed_dictionaries(
         "offset_scale": scale,
     }
 )
-wait = st.fixed_dictionaries({"type": st.just("wait"), "reason": text})
+wait_code = st.one_of(
+    st.sampled_from(WAIT_CODES), st.sampled_from(["No_valid_completion", "", "done", 1, None])
+)
+wait = st.fixed_dictionaries({"type": st.just("wait"), "code": wait_code, "reason": text})
 other = st.one_of(
     st.fixed_dictionaries(
         {"type": st.sampled_from(["push", "move", "Pick", "", "grasp"]), "target_id": known_id}
@@ -162,7 +167,7 @@ actions_list = st.one_of(
     pairs().map(lambda a: a[1:]),  # a place first
     pairs().map(lambda a: a[:-1]),  # ends holding
     st.lists(action, min_size=0, max_size=10),
-    st.just([{"type": "wait", "reason": "no valid completion"}]),
+    st.just([{"type": "wait", "code": "no_valid_completion", "reason": "no valid completion"}]),
     st.sampled_from([None, "pick 5", {"type": "pick", "target_id": 5}]),
 )
 
@@ -187,7 +192,13 @@ def answers(draw: st.DrawFn) -> Any:
 @st.composite
 def valid_answers(draw: st.DrawFn) -> dict[str, Any]:
     if draw(st.booleans()) and draw(st.booleans()):
-        actions: list[Any] = [{"type": "wait", "reason": draw(st.text(max_size=500))}]
+        actions: list[Any] = [
+            {
+                "type": "wait",
+                "code": draw(st.sampled_from(WAIT_CODES)),
+                "reason": draw(st.text(max_size=500)),
+            }
+        ]
     else:
         actions = draw(pairs().filter(lambda a: len(a) <= 8))
         for i in range(0, len(actions), 2):
@@ -228,7 +239,7 @@ def near_valid(draw: st.DrawFn) -> Any:
     elif how == 7 and actions[i]["type"] == "place":
         actions[i]["reference_id"] = actions[i - 1]["target_id"]
     elif how == 8:
-        actions.append({"type": "wait", "reason": "done"})
+        actions.append({"type": "wait", "code": "other", "reason": "done"})
     elif how == 9:
         data["actions"] = actions * 5
     elif how == 10:
@@ -324,7 +335,7 @@ PLACE3 = {"type": "place", "reference_id": 3, "relative_pos": "right", "offset_s
         ),
         (plan(PICK5), "the plan ends holding object 5: every pick needs a place"),
         (
-            plan(PICK5, PLACE3, {"type": "wait", "reason": "done"}),
+            plan(PICK5, PLACE3, {"type": "wait", "code": "other", "reason": "done"}),
             "actions[2]: a wait must be the plan's only action",
         ),
         (
@@ -400,7 +411,7 @@ def test_a_plan_object_is_checked_too() -> None:
         "the plan has 2 actions; at most 1 are allowed"
     )
     no_wait = Limits(allowed=frozenset({"pick", "place"}))
-    waiting = Plan.model_validate_json(plan({"type": "wait", "reason": "x"}))
+    waiting = Plan.model_validate_json(plan({"type": "wait", "code": "other", "reason": "x"}))
     assert validate_plan(waiting, SCENE, limits=no_wait).reason == (
         "primitive 'wait' is not allowed here"
     )

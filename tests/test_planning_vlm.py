@@ -378,7 +378,10 @@ async def test_no_reask_when_disabled() -> None:
 
 
 async def test_a_wait_plan_is_accepted() -> None:
-    wait = plan_json([{"type": "wait", "reason": "no valid completion"}], goal="2+3=?")
+    wait = plan_json(
+        [{"type": "wait", "code": "no_valid_completion", "reason": "no valid completion"}],
+        goal="2+3=?",
+    )
     with FakeVLM([completion(wait)]) as vlm:
         result = await run(vlm)
     assert result.ok and result.outcome == "wait"

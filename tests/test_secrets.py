@@ -221,7 +221,7 @@ async def test_the_daemon_records_no_echoed_key_in_decisions_state_or_logs(
         {
             "reasoning": "@K@",
             "goal": "@K@ is the goal",
-            "actions": [{"type": "wait", "reason": "@K@"}],
+            "actions": [{"type": "wait", "code": "other", "reason": "@K@"}],
         }
     ).replace("@K@", reason)
     state = tmp_path / "run" / "state.json"

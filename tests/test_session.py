@@ -119,6 +119,27 @@ def test_reader_names_a_broken_decision_line(tmp_path: Path) -> None:
         SessionReader(tmp_path / "s").decisions()
 
 
+def test_a_decision_written_before_waits_had_a_code_is_read_with_it_inferred(
+    tmp_path: Path,
+) -> None:
+    recorder = SessionRecorder(tmp_path / "s", Config(), "run")
+    recorder.close("completed")
+    old = {"mode": "proposed", "planner": "vlm", "planner_calls": 1, "status": "waited"}
+    with (tmp_path / "s" / layout.DECISIONS_FILE).open("a") as fh:
+        for n, reason in enumerate(("No valid completion: no 4 in the tray", "hand in view")):
+            wait = {"type": "wait", "reason": reason}
+            fh.write(json.dumps({**old, "event_id": f"e{n}", "actions": [wait]}) + "\n")
+    first, second = SessionReader(tmp_path / "s").decisions()
+    assert first.wait_code_inferred and second.wait_code_inferred
+    assert [a.code for d in (first, second) for a in d.actions if a.type == "wait"] == [
+        "no_valid_completion",
+        "other",
+    ]
+    # Written again, it keeps the mark.
+    assert Decision.model_validate_json(first.model_dump_json()).wait_code_inferred is True
+    assert not decision("e2", DecisionStatus.WAITED).wait_code_inferred
+
+
 def test_reader_refuses_what_is_not_a_session(tmp_path: Path) -> None:
     with pytest.raises(SessionError, match="not a session directory"):
         SessionReader(tmp_path)

@@ -68,7 +68,9 @@ def _session(tmp_path: Path) -> Path:
             planner="rules",
             planner_calls=1,
             status=DecisionStatus.WAITED,
-            actions=[WaitAction(type="wait", reason="no valid completion")],
+            actions=[
+                WaitAction(type="wait", code="no_valid_completion", reason="no valid completion")
+            ],
         )
     )
     recorder.close("completed")

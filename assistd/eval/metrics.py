@@ -3,27 +3,33 @@
 **Success.** A solvable trial succeeds when the robot executed a plan whose reasoning is
 correct (below), verification passed, and the work area now reads the expression followed by
 the expected result with no fixed block disturbed. An unsolvable trial succeeds when the planner
-waited, said explicitly that no valid completion exists, and no block moved.
+waited with the code ``no_valid_completion`` (the wait's code only, never its text) and no
+block moved.
 
 **Reasoning is correct** on a solvable trial when the plan picks tray blocks whose true symbols
 spell the result in order and places the first to the ``right`` of the ``=`` block and each next
-one to the ``right`` of the previous; on an unsolvable trial when it waits with a no-solution
-indication (:data:`NO_SOLUTION`). RSR counts correct reasoning, ESR counts success; a failure
-with correct reasoning is an *execution* failure, any other a *reasoning* failure.
+one to the ``right`` of the previous; on an unsolvable trial when it waits coded
+``no_valid_completion``. RSR counts correct reasoning, ESR counts success; a failure with correct
+reasoning is an *execution* failure, any other a *reasoning* failure.
 
-**Failure labels** (the paper's taxonomy, decided in this order):
+**Failure labels** (the paper's Fig. 6, decided in this order):
 
-- ``Pick`` — unintended manipulation: the plan picks a block of the written expression, or the
-  robot disturbed one while executing a correct plan.
-- ``Identification`` — symbol misrecognition: a block the plan uses was misread by assistd's
-  symbol reader, or the goal the planner states contains a different expression than the one on
-  the table.
-- ``Result`` — an incorrect arithmetic completion: the plan places a candidate that is not the
-  result (on an unsolvable scene, any attempted completion).
+- ``Pick`` — unintended manipulation of a block that should remain fixed: on a solvable scene
+  the plan picks a block of the written expression; on any scene the robot disturbed one while
+  executing a correct plan, or while waiting correctly.
+- ``Identification`` — symbol misrecognition: the plan's own goal or reasoning names a block as
+  a symbol it is not (an expression other than the one on the table, or a block ID with another
+  symbol), judged against the simulator's truth. The local symbol reader is never consulted: a
+  model does not see its output.
+- ``Result`` — an incorrect arithmetic completion: a solvable plan that places other symbols
+  than the result; on an unsolvable scene, any attempted completion (a block placed at the
+  ``=``).
 - ``Place`` — the right block, but the plan names the wrong relation, or the executed placement
   failed verification.
-- ``Ambiguity`` — no confident assist where one was due: a wait on a solvable scene, a wait
-  without a no-solution indication, or a plan that rearranges blocks without completing.
+- ``Ambiguity`` — no confident next assistive move: a wait on a solvable scene, a wait coded
+  other than ``no_valid_completion`` on an unsolvable one (``not_finished`` included), a
+  superseded decision, and on an unsolvable scene a plan that moves blocks without attempting a
+  completion (a rearrangement, "tidying the layout").
 - ``Invalid`` and ``Execution`` are ours, not the paper's: a plan rejected by the contract or
   the local checks, and an arm or grounding error that stopped a correct plan.
 """
@@ -37,7 +43,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Literal
 
-from assistd.eval.trial import TrialObject, TrialRecord
+from assistd.eval.trial import TrialRecord
 from assistd.types import DecisionStatus, PickAction, PlaceAction, WaitAction
 
 FailureKind = Literal["reasoning", "execution"]
@@ -51,15 +57,17 @@ LABELS: tuple[str, ...] = (
     "Execution",
 )
 
-NO_SOLUTION = re.compile(
-    r"no (valid |possible |correct )?(completion|solution|result|answer)"
-    r"|cannot be (completed|solved)|can't be (completed|solved)|not (solvable|completable)"
-    r"|unsolvable|no block (for|with) the result|result (block )?is (missing|not available)",
-    re.IGNORECASE,
-)
-"""Phrases that count as the paper's "explicitly indicating that no valid completion exists"."""
-
 _EXPRESSION = re.compile(r"[0-9][0-9+\-*/×÷x:= ]*=")
+_OPERATOR = re.compile(r"[+\-*/×÷x:]")
+_SYMBOL = r"[0-9+\-−*/×÷x=]"
+_QUOTE = "[\"'“”‘’]"
+_ID_IS = re.compile(
+    rf"\b(?:block|ID|id|object)\s+(\d+)\s*(?:is|reads|shows|as|:)?\s*\(?"
+    rf"{_QUOTE}({_SYMBOL}){_QUOTE}"
+)
+_AS_BLOCKS = re.compile(
+    rf"{_QUOTE}({_SYMBOL}+){_QUOTE}\s+as\s+(?:block|ID)s?(?:\(s\))?\s+([\d, and]+)"
+)
 
 
 @dataclass(frozen=True)
@@ -89,23 +97,52 @@ def _picks_and_places(trial: TrialRecord) -> list[tuple[PickAction, PlaceAction 
 
 
 def _waits_with_no_solution(trial: TrialRecord) -> bool:
-    if trial.status is not DecisionStatus.WAITED:
-        return False
-    texts = [a.reason for a in trial.actions if isinstance(a, WaitAction)]
-    texts += [t for t in (trial.wait_reason, trial.goal) if t]
-    return any(NO_SOLUTION.search(text) for text in texts)
+    return trial.status is DecisionStatus.WAITED and any(
+        isinstance(a, WaitAction) and a.code == "no_valid_completion" for a in trial.actions
+    )
 
 
-def _misidentified(trial: TrialRecord, used: list[TrialObject]) -> bool:
-    if any(o.read_symbol is not None and o.read_symbol != o.true_symbol for o in used):
-        return True
-    if trial.goal:
-        stated = [_normalise(m) for m in _EXPRESSION.findall(trial.goal)]
-        table = _normalise(trial.expression)
+def _named_symbols(text: str) -> list[tuple[int, str]]:
+    """(ID, symbol) pairs a plan's text asserts: ``block 7 is '5'``, ``ID 7 ('5')``,
+    ``'12' as block(s) 7, 9``."""
+    named = [(int(i), s) for i, s in _ID_IS.findall(text)]
+    for symbols, ids in _AS_BLOCKS.findall(text):
+        numbers = [int(i) for i in re.findall(r"\d+", ids)]
+        if len(numbers) == len(symbols):
+            named.extend(zip(numbers, symbols, strict=True))
+    return named
+
+
+def _misidentified(trial: TrialRecord) -> bool:
+    """Whether the plan's goal or reasoning names a block as a symbol it is not."""
+    texts = [t for t in (trial.goal, trial.reasoning) if t]
+    table = _normalise(trial.expression)
+    for text in texts:
+        found = _EXPRESSION.findall(text)
+        stated = [_normalise(m) for m in found if _OPERATOR.search(m[:-1])]
         # A goal may restate the completed expression; only a different left side is a misread.
         if stated and not any(s.startswith(table) or table.startswith(s) for s in stated):
             return True
-    return False
+    truth = {o.id: _normalise(o.true_symbol) for o in trial.objects}
+    return any(
+        object_id in truth and truth[object_id] != _normalise(symbol)
+        for text in texts
+        for object_id, symbol in _named_symbols(text)
+    )
+
+
+def _completes_at_equals(
+    trial: TrialRecord, pairs: list[tuple[PickAction, PlaceAction | None]]
+) -> bool:
+    """Whether the plan places a block at the ``=`` (or next to one it placed there): an
+    attempted completion, whatever it spells."""
+    chain = {o.id for o in trial.objects if o.region == "work_area" and o.true_symbol == "="}
+    attempted = False
+    for pick, place in pairs:
+        if place is not None and place.reference_id in chain:
+            attempted = True
+            chain.add(pick.target_id)
+    return attempted
 
 
 def _judge_plan(trial: TrialRecord) -> tuple[bool, str | None]:
@@ -113,22 +150,16 @@ def _judge_plan(trial: TrialRecord) -> tuple[bool, str | None]:
     objects = {o.id: o for o in trial.objects}
     pairs = _picks_and_places(trial)
     picked = [objects.get(pick.target_id) for pick, _ in pairs]
+    if not trial.solvable:
+        if _misidentified(trial):
+            return False, "Identification"
+        return False, "Result" if _completes_at_equals(trial, pairs) else "Ambiguity"
     if any(o is not None and o.region == "work_area" for o in picked):
         return False, "Pick"
-    used = [o for o in picked if o is not None]
-    for _, place in pairs:
-        if place is not None and place.reference_id in objects:
-            used.append(objects[place.reference_id])
-    if not trial.solvable:
-        if _misidentified(trial, used):
-            return False, "Identification"
-        if pairs:
-            return False, "Result"
-        return False, "Ambiguity"
     expected = trial.expected_result or ""
     spelled = "".join(o.true_symbol if o is not None else "?" for o in picked)
     if spelled != expected:
-        if _misidentified(trial, used):
+        if _misidentified(trial):
             return False, "Identification"
         return False, "Result" if pairs else "Ambiguity"
     equals = [o.id for o in trial.objects if o.region == "work_area" and o.true_symbol == "="]

@@ -6,7 +6,8 @@ the last one already done (so the trial holds exactly one decision point, as the
 the scripted person performs the last action; the whole daemon pipeline runs — the monitor
 (or the always-on trigger), the parser, the planner, the emulated arm through pymycobot, the
 verification — and the trial ends after its decision and robot phase. Always-on queries on its
-schedule until a plan acts, capped at three queries (the paper's cap). The simulator's truth
+schedule until a confident decision (:func:`is_confident`), at most three queries (the paper's
+cap). The simulator's truth
 before and after the robot phase, with the decision and the object map the planner saw, makes
 the :class:`~assistd.eval.trial.TrialRecord` that :mod:`assistd.eval.metrics` scores.
 """
@@ -201,9 +202,8 @@ async def run_trial(
     pipeline.controller.sink = recorder
 
     def decided(decision: Decision) -> None:
-        acts = any(not isinstance(a, WaitAction) for a in decision.actions)
         queries = len(recorder.decisions)
-        if mode != "always_on" or acts or queries >= ALWAYS_ON_MAX_QUERIES:
+        if mode != "always_on" or is_confident(decision) or queries >= ALWAYS_ON_MAX_QUERIES:
             pipeline.supervisor.request_stop(f"trial {trial_id} decided")
 
     pipeline.controller.on_decision = _chain(pipeline.controller.on_decision, decided)
@@ -215,6 +215,15 @@ async def run_trial(
     with scene.lock:
         final_world = scene.world.copy()
     return _record(trial_id, scenario, mode, config, recorder, final_world, calibration, started)
+
+
+def is_confident(decision: Decision) -> bool:
+    """Always-on's stop (§IV-A.2, "until a confident decision"): a plan that acts, or a wait
+    coded ``no_valid_completion``; any other wait is queried again on the schedule."""
+    if decision.status is DecisionStatus.REJECTED:
+        return False
+    waits = [a for a in decision.actions if isinstance(a, WaitAction)]
+    return not waits or all(w.code == "no_valid_completion" for w in waits)
 
 
 def _chain(first: Callable[[Decision], None], then: Callable[[Decision], None]) -> Any:
@@ -272,12 +281,15 @@ def _record(
     act = recorder.acts.get(decision.event_id)
     outcome = decision.verification
     wait_reasons = [a.reason for a in decision.actions if isinstance(a, WaitAction)]
+    planned = recorder.plans.get(decision.event_id)
     return TrialRecord(
         **common,
         objects=_truth_objects(event, before, calibration) if event is not None else [],
         status=decision.status,
         actions=list(decision.actions),
         goal=decision.goal,
+        reasoning=planned.plan.reasoning if planned and planned.plan else None,
+        wait_code_inferred=decision.wait_code_inferred,
         wait_reason=wait_reasons[0] if wait_reasons else None,
         rejection_reason=decision.rejection_reason,
         verified=outcome.verified if outcome is not None else None,

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from assistd.types import Action, DecisionStatus
+from assistd.types import Action, DecisionStatus, marking_inferred_wait_codes
 
 Region = Literal["work_area", "tray", "other"]
 Mode = Literal["proposed", "post_only", "always_on", "request_driven"]
@@ -46,6 +46,8 @@ class TrialRecord(BaseModel):
     actions: list[Action] = Field(default_factory=list)
     """The validated plan's actions (empty for a rejection)."""
     goal: str | None = None
+    reasoning: str | None = None
+    """The plan's reasoning as the planner gave it (Identification is judged from it)."""
     wait_reason: str | None = None
     rejection_reason: str | None = None
     planner_calls: int = Field(default=0, ge=0)
@@ -59,3 +61,11 @@ class TrialRecord(BaseModel):
     """The work area's expression after the robot phase (simulator truth)."""
     moved_fixed: list[int] = Field(default_factory=list)
     """IDs of work-area blocks the robot moved beyond tolerance (simulator truth)."""
+    wait_code_inferred: bool = False
+    """Recorded before waits had a code: the code was inferred from the wait's text on reading
+    (:func:`assistd.types.infer_wait_code`), so the trial is re-scored as it was then."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy_waits(cls, data: object) -> object:
+        return marking_inferred_wait_codes(data)

@@ -33,7 +33,7 @@ from assistd.logs import get_logger
 from assistd.planning.base import PlanRequest, PlanResult
 from assistd.planning.prompts import PromptSet
 from assistd.planning.validate import GroundCheck, Limits, validate_plan
-from assistd.planning.vlm_planner import VlmPlanner
+from assistd.planning.vlm_planner import VlmPlanner, legacy_answer
 
 log = get_logger("assistd.planning.replay")
 
@@ -202,7 +202,10 @@ class ReplayPlanner:
             reason = "replay: the recorded planner gave no answer"
             return self._reject(request, reason)
         validation = validate_plan(
-            answer, request.event.object_map, limits=Limits(), ground_check=self.ground_check
+            legacy_answer(answer, request.event_id),
+            request.event.object_map,
+            limits=Limits(),
+            ground_check=self.ground_check,
         )
         return PlanResult(
             planner=self.name,
@@ -229,6 +232,7 @@ class ReplayPlanner:
             seed=int(record["seed"]),
             ground_check=self.ground_check,
             name=self.name,
+            legacy_waits=True,
         )
         try:
             result = await planner.plan(request)

@@ -21,8 +21,11 @@ map alone:
    whole number; the result's symbols are taken from the candidates (lowest ID first when
    several show the same symbol) and placed right of ``=``, each further one right of the one
    before (multi-digit and negative results in reading order). When the candidates cannot
-   spell the result, or the result is not whole, the plan is a wait whose reason starts with
-   "no valid completion". Other waits say what is missing (no ``=``, an unreadable block).
+   spell the result, or the result is not whole, the plan is a wait coded
+   ``no_valid_completion`` (``unreadable`` when a missing symbol may be on an unreadable
+   candidate). Other waits say what is missing: ``not_finished`` (an empty row, no ``=``, a row
+   ending in an operator), ``unreadable``, ``ambiguous`` (two ``=``, not an expression),
+   ``other`` (already complete).
 
 The mode changes nothing here: the rules read T⁺ only, never the images, so all four modes
 get the same decision (the mode is still recorded with it).
@@ -52,11 +55,13 @@ from assistd.types import (
     PlaceAction,
     Plan,
     WaitAction,
+    WaitCode,
 )
 
 log = get_logger("assistd.planning.rules")
 
 NO_COMPLETION = "no valid completion"
+_UNREAD = "candidate(s) unreadable"
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,27 +157,40 @@ class RulesPlanner:
         text = scene.row_text()
         unreadable = [b.id for b in scene.row if b.symbol is None]
         if not scene.row:
-            return _wait("the work area is empty: nothing to complete", "")
+            return _wait("not_finished", "the work area is empty: nothing to complete", "")
         if unreadable:
             ids = ", ".join(map(str, unreadable))
-            return _wait(f"cannot read the symbol of block(s) {ids} in the work area", text)
+            return _wait(
+                "unreadable", f"cannot read the symbol of block(s) {ids} in the work area", text
+            )
         equals = [i for i, b in enumerate(scene.row) if b.symbol == "="]
         if len(equals) != 1:
-            return _wait(f"the work area reads {text!r}: no single '=' to complete", text)
+            code: WaitCode = "not_finished" if not equals else "ambiguous"
+            return _wait(code, f"the work area reads {text!r}: no single '=' to complete", text)
         eq_index = equals[0]
         if eq_index != len(scene.row) - 1:
-            return _wait(f"the work area reads {text!r}: '=' already has a right-hand side", text)
+            return _wait(
+                "other", f"the work area reads {text!r}: '=' already has a right-hand side", text
+            )
         lhs = text[:eq_index]
         try:
             value = evaluate(lhs)
         except ExpressionError as exc:
-            return _wait(f"the work area reads {text!r}, not an expression: {exc}", text)
+            return _wait(
+                exc.wait_code, f"the work area reads {text!r}, not an expression: {exc}", text
+            )
         result = spell(value)
         if result is None:
-            return _wait(f"{NO_COMPLETION}: {lhs} = {value} is not a whole number", text)
+            return _wait(
+                "no_valid_completion",
+                f"{NO_COMPLETION}: {lhs} = {value} is not a whole number",
+                text,
+            )
         chosen = self._choose(result, scene.candidates)
         if isinstance(chosen, str):
-            return _wait(f"{NO_COMPLETION}: {lhs} = {result}, but {chosen}", text)
+            # A missing symbol may be on a candidate the reader could not read.
+            code = "unreadable" if _UNREAD in chosen else "no_valid_completion"
+            return _wait(code, f"{NO_COMPLETION}: {lhs} = {result}, but {chosen}", text)
         actions: list[PickAction | PlaceAction | WaitAction] = []
         reference = scene.row[eq_index].id
         for block in chosen:
@@ -203,7 +221,7 @@ class RulesPlanner:
         for symbol, count in need.items():
             if have[symbol] < count:
                 unread = len(candidates) - len(pool)
-                extra = f"; {unread} candidate(s) unreadable" if unread else ""
+                extra = f"; {unread} {_UNREAD}" if unread else ""
                 return (
                     f"it needs {count} block(s) {symbol!r} and the candidates have "
                     f"{have[symbol]}{extra}"
@@ -257,9 +275,9 @@ class RulesPlanner:
         return result
 
 
-def _wait(reason: str, row: str) -> Plan:
+def _wait(code: WaitCode, reason: str, row: str) -> Plan:
     return Plan(
         reasoning=f"The work area reads {row!r}." if row else "The work area is empty.",
         goal=f"complete {row}" if row else "none",
-        actions=[WaitAction(type="wait", reason=reason)],
+        actions=[WaitAction(type="wait", code=code, reason=reason)],
     )

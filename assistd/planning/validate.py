@@ -34,6 +34,7 @@ from assistd.types import (
     PlaceAction,
     Plan,
     WaitAction,
+    with_wait_codes,
 )
 
 GroundCheck = Callable[[Plan, ObjectMap], str | None]
@@ -320,3 +321,15 @@ def validate_plan(
         if reason is not None:
             return Validation(None, f"grounding: {reason}")
     return Validation(plan, None)
+
+
+def with_legacy_wait_codes(answer: str) -> tuple[str | dict[str, Any], bool]:
+    """A recorded answer from before waits had a code, each wait's code inferred from its text
+    (:func:`assistd.types.infer_wait_code`), and whether any was: only replay reads old
+    answers so. An answer that is not one JSON object is returned as it is, to be refused."""
+    try:
+        data = decode_answer(answer)
+    except AnswerError:
+        return answer, False
+    upgraded, inferred = with_wait_codes(data)
+    return (upgraded if inferred and isinstance(upgraded, dict) else answer), inferred

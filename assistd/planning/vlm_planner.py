@@ -35,7 +35,12 @@ from assistd.planning.base import (
 )
 from assistd.planning.contract import plan_json_schema
 from assistd.planning.prompts import PromptSet, elide_images
-from assistd.planning.validate import GroundCheck, Limits, validate_plan
+from assistd.planning.validate import (
+    GroundCheck,
+    Limits,
+    validate_plan,
+    with_legacy_wait_codes,
+)
 from assistd.planning.vlm import ChatClient, ChatReply, Clock, Sleep, keep_text
 
 log = get_logger("assistd.planning.vlm_planner")
@@ -45,10 +50,14 @@ DEADLINE_GRACE_S = 0.5
 
 
 @dataclass
-class _Progress:
-    """What a decision has done so far, kept outside the coroutine so that even the
-    last-resort guard (deadline, unexpected error) can record every call made."""
+class _Decision:
+    """One decision: what it answers, and what it has done so far, kept outside the coroutine
+    so that even the last-resort guard (deadline, unexpected error) can record every call made."""
 
+    request: PlanRequest
+    start: float
+    seed: int
+    version: str | None
     calls: list[CallRecord] = field(default_factory=list)
     exchanges: list[dict[str, Any]] = field(default_factory=list)
     requests: list[dict[str, Any]] = field(default_factory=list)
@@ -109,6 +118,7 @@ class VlmPlanner:
         seed: int | None = None,
         ground_check: GroundCheck | None = None,
         name: str = "vlm",
+        legacy_waits: bool = False,
     ) -> None:
         self.config = config
         self.prompts = prompts or PromptSet.load(config.prompts_dir)
@@ -118,6 +128,8 @@ class VlmPlanner:
         self._clock = clock
         self._seed = seed
         self._name = name
+        self._legacy_waits = legacy_waits
+        """Replaying answers recorded before waits had a code: infer it from the text."""
 
     @property
     def name(self) -> str:
@@ -130,22 +142,23 @@ class VlmPlanner:
         await self.client.aclose()
 
     async def plan(self, request: PlanRequest) -> PlanResult:
-        start = self._clock()
-        progress = _Progress()
-        seed = self._seed if self._seed is not None else secrets.randbits(32)
-        version = self.prompts.version(request.mode) if request.mode in MODES else None
+        decision = _Decision(
+            request,
+            start=self._clock(),
+            seed=self._seed if self._seed is not None else secrets.randbits(32),
+            version=self.prompts.version(request.mode) if request.mode in MODES else None,
+        )
         try:
             result = await asyncio.wait_for(
-                self._decide(request, progress, start, seed, version),
-                timeout=self.config.deadline_s + DEADLINE_GRACE_S,
+                self._decide(decision), timeout=self.config.deadline_s + DEADLINE_GRACE_S
             )
         except asyncio.TimeoutError:
             reason = f"the decision deadline ({self.config.deadline_s:g} s) passed"
-            result = self._result(request, progress, start, seed, version, None, reason)
+            result = self._result(decision, None, reason)
         except Exception as exc:  # the planner stage never raises: a bug becomes a rejection
             log.exception("planner failed", event_id=request.event_id, planner=self.name)
             reason = f"planner error: {type(exc).__name__}: {exc}"
-            result = self._result(request, progress, start, seed, version, None, reason)
+            result = self._result(decision, None, reason)
         log.info(
             "planned",
             event_id=request.event_id,
@@ -160,17 +173,11 @@ class VlmPlanner:
         )
         return result
 
-    async def _decide(
-        self,
-        request: PlanRequest,
-        progress: _Progress,
-        start: float,
-        seed: int,
-        version: str | None,
-    ) -> PlanResult:
+    async def _decide(self, decision: _Decision) -> PlanResult:
         def finish(plan: Any, reason: str | None) -> PlanResult:
-            return self._result(request, progress, start, seed, version, plan, reason)
+            return self._result(decision, plan, reason)
 
+        request = decision.request
         try:
             images = mode_images(request.mode, request.payload)
         except PayloadError as exc:
@@ -181,26 +188,28 @@ class VlmPlanner:
             request.mode, images, request.payload.objects, image_detail=detail
         )
         schema = plan_json_schema()
-        deadline = start + self.config.deadline_s
-        rng = random.Random(seed)
+        deadline = decision.start + self.config.deadline_s
+        rng = random.Random(decision.seed)
         reasks_left = self.config.max_reasks
         turn = 0
         while True:
             body = self.client.request_body(messages, schema)
-            progress.requests.append(elide_images(body))
+            decision.requests.append(elide_images(body))
             outcome = await self.client.complete(body, deadline=deadline, turn=turn, rng=rng)
-            progress.calls.extend(outcome.calls)
-            progress.exchanges.extend(outcome.exchanges)
+            decision.calls.extend(outcome.calls)
+            decision.exchanges.extend(outcome.exchanges)
             if outcome.reply is None:
                 return finish(None, f"model call failed: {outcome.failure}")
             reply = outcome.reply
-            progress.raw_answer = _raw_answer(reply)
+            decision.raw_answer = _raw_answer(reply)
             problem, may_reask = _problem(reply)
             if problem is None:
                 # Off the event loop: validation grounds the plan (inverse kinematics).
+                content = reply.content or ""
+                answer = legacy_answer(content, request.event_id) if self._legacy_waits else content
                 validation = await asyncio.to_thread(
                     validate_plan,
-                    reply.content or "",
+                    answer,
                     request.event.object_map,
                     limits=self.limits,
                     ground_check=self.ground_check,
@@ -216,17 +225,8 @@ class VlmPlanner:
             turn += 1
             messages = self.prompts.reask(messages, reply.content, problem)
 
-    def _result(
-        self,
-        request: PlanRequest,
-        progress: _Progress,
-        start: float,
-        seed: int,
-        version: str | None,
-        plan: Any,
-        reason: str | None,
-    ) -> PlanResult:
-        cfg = self.config
+    def _result(self, decision: _Decision, plan: Any, reason: str | None) -> PlanResult:
+        cfg, request, version = self.config, decision.request, decision.version
         return PlanResult(
             planner=self.name,
             mode=request.mode,
@@ -234,9 +234,9 @@ class VlmPlanner:
             plan=plan,
             rejection_reason=reason,
             prompt_version=version,
-            latency_s=max(0.0, self._clock() - start),
-            calls=tuple(progress.calls),
-            raw_answer=progress.raw_answer,
+            latency_s=max(0.0, self._clock() - decision.start),
+            calls=tuple(decision.calls),
+            raw_answer=decision.raw_answer,
             request_record={
                 "planner": self.name,
                 "endpoint": self.client.url,
@@ -244,15 +244,23 @@ class VlmPlanner:
                 "model": cfg.model,
                 "mode": request.mode,
                 "prompt_version": version,
-                "requests": list(progress.requests),
+                "requests": list(decision.requests),
             },
             response_record={
                 "kind": "vlm",
                 "planner": self.name,
                 "mode": request.mode,
                 "prompt_version": version,
-                "seed": seed,
+                "seed": decision.seed,
                 "config": cfg.model_dump(mode="json"),
-                "exchanges": list(progress.exchanges),
+                "exchanges": list(decision.exchanges),
             },
         )
+
+
+def legacy_answer(answer: str, event_id: str) -> str | dict[str, Any]:
+    """``answer`` as replay validates a recorded one: waits without a code get one inferred."""
+    upgraded, inferred = with_legacy_wait_codes(answer)
+    if inferred:
+        log.warning("wait code inferred from a recorded answer's text", event_id=event_id)
+    return upgraded
