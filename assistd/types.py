@@ -248,6 +248,7 @@ class Trigger(str, enum.Enum):
     EVENT = "event"  # a completed human interaction (the proposed method)
     PERIODIC = "periodic"  # the always-on baseline's fixed schedule
     REQUEST = "request"  # an explicit user request
+    REPLAN = "replan"  # the workspace after a plan that failed verification, asked again
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -493,6 +494,8 @@ class Decision(BaseModel):
     """Hash of the prompts and schema the planner used (assistd.planning.prompts)."""
     wait_code_inferred: bool = False
     """The record predates wait codes: its wait's code was inferred from the text on reading."""
+    replan_of: str | None = None
+    """The event whose executed plan failed verification and that this decision plans again."""
 
     @model_validator(mode="before")
     @classmethod

@@ -244,6 +244,9 @@ class PlannerConfig(Section):
     api_key_file: KeyFilePath | None = None
     """A file holding only the key, read when ``api_key_env`` is not set: e.g. the systemd
     credential ``${CREDENTIALS_DIRECTORY}/vlm_api_key`` (``LoadCredential=``)."""
+    replan_on_failure: int = Field(default=1, ge=0, le=3)
+    """Planner queries after an executed plan fails verification past the arm's own retries:
+    the planner is told what was tried and what verification saw, on a fresh I⁺."""
     replay_session: ConfigPath | None = None
 
     @model_validator(mode="after")

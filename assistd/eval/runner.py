@@ -59,6 +59,9 @@ class EvalSettings:
     trial_timeout_s: float = 300.0
     limit: int | None = None
     """Run only the first N scenarios of the suite (smoke runs)."""
+    slips: int = 0
+    """Grasps that slip in each trial (:attr:`~assistd.sim.world.World.slips`): a scripted
+    execution failure, to measure re-planning."""
 
 
 def one_decision_point(scenario: Scenario) -> Scenario:
@@ -194,6 +197,7 @@ async def run_trial(
         style=HumanStyle.person(settings.seed, tail_s=40.0),
         block_font=config.camera.block_font,
     )
+    scene.world.slips = settings.slips
     source = SimSource(config.camera, calibration=calibration, continuous=False, scene=scene)
     session = SessionRecorder(out_dir / "trials" / trial_id.replace("@", "_"), config, "eval")
     recorder = _Recorder(SessionEventSink(session), scene)
@@ -201,12 +205,15 @@ async def run_trial(
     assert pipeline.controller is not None, "eval needs a planner (planner.kind != none)"
     pipeline.controller.sink = recorder
 
-    def decided(decision: Decision) -> None:
-        queries = len(recorder.decisions)
-        if mode != "always_on" or is_confident(decision) or queries >= ALWAYS_ON_MAX_QUERIES:
+    def decided(event_id: str) -> None:
+        # Re-plans are extra queries of the same decision point, not always-on's schedule.
+        queries = sum(d.replan_of is None for d in recorder.decisions)
+        last = recorder.decisions[-1] if recorder.decisions else None
+        confident = last is not None and is_confident(last)
+        if mode != "always_on" or confident or queries >= ALWAYS_ON_MAX_QUERIES:
             pipeline.supervisor.request_stop(f"trial {trial_id} decided")
 
-    pipeline.controller.on_decision = _chain(pipeline.controller.on_decision, decided)
+    pipeline.controller.on_event_done = _chain(pipeline.controller.on_event_done, decided)
     started = time.monotonic()
     try:
         await asyncio.wait_for(pipeline.run(), settings.trial_timeout_s)
@@ -226,10 +233,10 @@ def is_confident(decision: Decision) -> bool:
     return not waits or all(w.code == "no_valid_completion" for w in waits)
 
 
-def _chain(first: Callable[[Decision], None], then: Callable[[Decision], None]) -> Any:
-    def both(decision: Decision) -> None:
-        first(decision)
-        then(decision)
+def _chain(first: Callable[[str], None], then: Callable[[str], None]) -> Callable[[str], None]:
+    def both(event_id: str) -> None:
+        first(event_id)
+        then(event_id)
 
     return both
 
@@ -277,7 +284,8 @@ def _record(
             moved_fixed=_moved_fixed(initial, final_world),
         )
     event = recorder.events.get(decision.event_id)
-    before = recorder.world_at_event.get(decision.event_id, initial)
+    # A re-plan is judged against the world before the interaction, not after its failure.
+    before = recorder.world_at_event.get(decision.replan_of or decision.event_id, initial)
     act = recorder.acts.get(decision.event_id)
     outcome = decision.verification
     wait_reasons = [a.reason for a in decision.actions if isinstance(a, WaitAction)]

@@ -31,6 +31,7 @@ the queued writes of the event's files and the decision owed on a shutdown share
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
@@ -41,7 +42,14 @@ from assistd.errors import AssistdError, ChannelClosed
 from assistd.logs import get_logger
 from assistd.perception.early_parse import Lookahead
 from assistd.perception.premotion_check import moved_since
-from assistd.planning.base import Mode, Planner, PlannerPayload, PlanRequest, PlanResult
+from assistd.planning.base import (
+    FailedAttempt,
+    Mode,
+    Planner,
+    PlannerPayload,
+    PlanRequest,
+    PlanResult,
+)
 from assistd.types import (
     Decision,
     DecisionStatus,
@@ -53,6 +61,7 @@ from assistd.types import (
     PickAction,
     PlaceAction,
     Plan,
+    Trigger,
 )
 
 if TYPE_CHECKING:
@@ -87,6 +96,9 @@ class ActResult:
     verify_map: ObjectMap | None = None
     dry_run: bool = False
     """Nothing moved (``arm.kind = "none"``): the plan was grounded and logged only."""
+    after_frame: Frame | None = None
+    after_map: ObjectMap | None = None
+    """A failed robot phase's last look, once recovery is done (what a re-plan plans on)."""
 
 
 class Actuator(Protocol):
@@ -141,6 +153,7 @@ class _Details(TypedDict, total=False):
     result: PlanResult | None
     reason: str | None
     outcome: Outcome | None
+    replan_of: str | None
 
 
 def referenced_ids(plan: Plan) -> set[int]:
@@ -151,6 +164,29 @@ def referenced_ids(plan: Plan) -> set[int]:
         elif isinstance(action, PlaceAction):
             ids.add(action.reference_id)
     return ids
+
+
+REPLAN_FAILURES = frozenset({"Pick", "Place", "Lost", "Grasp", "Occupied"})
+"""Verification's findings that a re-plan may mend (not the arm's, safety's or grounding's)."""
+
+
+def needs_replan(act: ActResult) -> bool:
+    """The plan moved and failed verification past the arm's own retries, and the robot phase
+    left a fresh observation after its recovery to plan on."""
+    return (
+        not act.dry_run
+        and not act.outcome.verified
+        and act.outcome.failure in REPLAN_FAILURES
+        and act.after_frame is not None
+        and act.after_map is not None
+    )
+
+
+def _replan_of(event: Event) -> str | None:
+    """The event that a re-plan's sub-event plans again (None for an event of its own)."""
+    if event.snapshot.trigger is not Trigger.REPLAN:
+        return None
+    return event.event_id.rsplit("-r", 1)[0]
 
 
 def is_unreachable(result: PlanResult) -> bool:
@@ -176,6 +212,8 @@ class Controller:
         on_decision: Callable[[Decision], None] = lambda d: None,
         on_phase: Callable[[str], None] = lambda p: None,
         busy_timeout_s: float = 30.0,
+        replan_on_failure: int = 0,
+        on_event_done: Callable[[str], None] = lambda e: None,
     ) -> None:
         self.events = events
         self.gate = gate
@@ -190,6 +228,10 @@ class Controller:
         self.on_decision = on_decision
         self.on_phase = on_phase
         self.busy_timeout_s = busy_timeout_s
+        self.replan_on_failure = replan_on_failure
+        self.on_event_done = on_event_done
+        """Called with an event's ID once all its decisions are recorded (its re-plans')."""
+        """Planner queries after an executed plan fails verification (``_replan``)."""
         self.lookahead = Lookahead(parser)
         self.stats = ControllerStats()
         self.planner_status = "unknown"
@@ -219,6 +261,7 @@ class Controller:
             except asyncio.CancelledError:
                 await self._interrupted()
                 raise
+            self.on_event_done(snapshot.event_id)
 
     async def _interrupted(self) -> None:
         """The stage was cancelled (the daemon is stopping) before the event in hand had its
@@ -266,6 +309,21 @@ class Controller:
             self.on_event(newer)
             return newer
         assert result is not None
+        newer, act = await self._carry_out(event, result, started)
+        plan = result.plan
+        for n in range(1, self.replan_on_failure + 1):
+            if newer is not None or act is None or plan is None or not needs_replan(act):
+                break
+            newer, act, plan = await self._replan(event, plan, act, n)
+        return newer
+
+    async def _carry_out(
+        self, event: Event, result: PlanResult, started: float
+    ) -> tuple[EventSnapshot | None, ActResult | None]:
+        """Record ``result`` and, when it acts, re-check, move and verify; the newer snapshot
+        that made the plan stale (or None), and what the robot phase did (None: no motion)."""
+        snapshot, replan_of = event.snapshot, _replan_of(event)
+        log_ = log.bind(event_id=snapshot.event_id)
         self._undecided = (snapshot.event_id, started, result)
         self._write(self.sink.plan(snapshot.event_id, result))
         final = result.final_status
@@ -276,25 +334,37 @@ class Controller:
                 started,
                 result=result,
                 reason=result.rejection_reason,
+                replan_of=replan_of,
             )
-            return None
+            return None, None
         assert result.plan is not None
         why = await self._recheck(event, result.plan)
         if why:
             self.stats.stale_on_recheck += 1
             log_.info("plan stale on re-check", reason=why)
             await self._record(
-                snapshot.event_id, DecisionStatus.STALE, started, result=result, reason=why
+                snapshot.event_id,
+                DecisionStatus.STALE,
+                started,
+                result=result,
+                reason=why,
+                replan_of=replan_of,
             )
             newer = self.events.get_nowait()
             if newer is not None:
                 self.on_event(newer)
-            return newer
+            return newer, None
         # No motion without its record: the event's files and an "executing" line are on disk
         # (fsynced) before the first arm command; if they cannot be, nothing moves.
         await self._written()
         await self.sink.decision(
-            self._decision(snapshot.event_id, DecisionStatus.EXECUTING, started, result=result)
+            self._decision(
+                snapshot.event_id,
+                DecisionStatus.EXECUTING,
+                started,
+                result=result,
+                replan_of=replan_of,
+            )
         )
         act = await self._act(event, result.plan)
         self._write(self.sink.act(snapshot.event_id, act))
@@ -302,10 +372,54 @@ class Controller:
             status = DecisionStatus.DRY_RUN
         else:
             status = DecisionStatus.EXECUTED if act.outcome.verified else DecisionStatus.FAILED
-        await self._record(snapshot.event_id, status, started, result=result, outcome=act.outcome)
+        await self._record(
+            snapshot.event_id,
+            status,
+            started,
+            result=result,
+            outcome=act.outcome,
+            replan_of=replan_of,
+        )
         if act.verify_map is not None:
             self.previous_map = act.verify_map
-        return None
+        return None, None if act.dry_run else act
+
+    async def _replan(
+        self, event: Event, plan: Plan, act: ActResult, n: int
+    ) -> tuple[EventSnapshot | None, ActResult | None, Plan | None]:
+        """Ask the planner again after ``plan`` failed verification: a sub-event
+        (``<event>-r<n>``, its own folder and decision line) whose I⁺ and object map are the
+        verification's, and whose request says what was tried and what was seen."""
+        assert act.after_frame is not None and act.after_map is not None
+        started = time.monotonic()
+        original = _replan_of(event) or event.event_id
+        snapshot = dataclasses.replace(
+            event.snapshot,
+            event_id=f"{original}-r{n}",
+            trigger=Trigger.REPLAN,
+            post=act.after_frame,
+        )
+        log.info("re-planning after a failed execution", event_id=snapshot.event_id,
+                 failure=act.outcome.failure)  # fmt: skip
+        self.on_phase("planning")
+        sub = Event(snapshot, act.after_map)
+        payload = await asyncio.to_thread(self.payloads, snapshot, act.after_map, self.mode)
+        self._write(self.sink.event(sub, payload))
+        failed = FailedAttempt(f"{original}-r{n - 1}" if n > 1 else original, plan, act.outcome)
+        result, newer = await self._plan_or_newer(sub, payload, failed)
+        if newer is not None:
+            await self._record(
+                snapshot.event_id,
+                DecisionStatus.STALE,
+                started,
+                reason=f"superseded by {newer.event_id} while the planner was working",
+                replan_of=original,
+            )
+            self.on_event(newer)
+            return newer, None, None
+        assert result is not None
+        newer, again = await self._carry_out(sub, result, started)
+        return newer, again, result.plan
 
     # --- the event directory -------------------------------------------------------------
 
@@ -351,9 +465,9 @@ class Controller:
         return event, payload
 
     async def _plan_or_newer(
-        self, event: Event, payload: PlannerPayload
+        self, event: Event, payload: PlannerPayload, failed: FailedAttempt | None = None
     ) -> tuple[PlanResult | None, EventSnapshot | None]:
-        request = PlanRequest(event, self.mode, payload)
+        request = PlanRequest(event, self.mode, payload, failed)
         if self.mode == "always_on":
             # The baseline's schedule is the trigger: its next query waits for this answer
             # instead of superseding it (the trigger is held while the planner works).
@@ -461,4 +575,5 @@ class Controller:
             verification=details.get("outcome"),
             latency_s=round(time.monotonic() - started, 6),
             prompt_version=result.prompt_version if result is not None else None,
+            replan_of=details.get("replan_of"),
         )

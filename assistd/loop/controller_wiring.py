@@ -107,7 +107,12 @@ def build_controller(
             pipeline.rerun.decision(frame.timestamp if frame else 0.0, decision)
         if on_decision is not None:
             on_decision(decision)
-        if max_events is not None and len(pipeline.decisions) >= max_events:
+
+    done: list[str] = []
+
+    def event_done(event_id: str) -> None:
+        done.append(event_id)
+        if max_events is not None and len(done) >= max_events:
             pipeline.supervisor.request_stop(f"--max-events {max_events} reached")
 
     sink = (
@@ -129,6 +134,8 @@ def build_controller(
         sink=sink,
         on_decision=decided,
         on_phase=lambda phase: _on_phase(pipeline, phase),
+        replan_on_failure=config.planner.replan_on_failure,
+        on_event_done=event_done,
     )
     pipeline.controller = controller
     return controller

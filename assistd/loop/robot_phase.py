@@ -20,6 +20,7 @@ from assistd.arms.base import Arm
 from assistd.arms.dry_run import DryRunArm
 from assistd.arms.mycobot import MyCobotArm, MyCobotSettings
 from assistd.config import Config
+from assistd.errors import AssistdError
 from assistd.events.human_watch import HumanWatch, corridor_mask
 from assistd.execution.executor import Executor
 from assistd.execution.grounded_plan import GroundedPlan, GroundingError
@@ -127,12 +128,28 @@ class RobotPhase:
         finally:
             self.watch.end()
         last = seen[-1] if seen else None
+        after = (
+            None if result.outcome.verified or not result.attempts else await self._look(objects)
+        )
         return ActResult(
             result.outcome,
             steps=[result.to_json()],
             verify_frame=last[0] if last else None,
             verify_map=result.final_map if result.final_map is not None else None,
+            after_frame=after[0] if after else None,
+            after_map=after[1] if after else None,
         )
+
+    async def _look(self, objects: ObjectMap) -> tuple[Frame, ObjectMap] | None:
+        """A look at the workspace after a failed phase's recovery (the arm back at its
+        observation pose), for a re-plan: IDs follow the event's map ``objects``, so what the
+        planner is told it tried names the same blocks. None when it cannot be had."""
+        try:
+            frame = await self.tap.fresh(settle_s=self.config.arm.observe_settle_s)
+            return frame, await asyncio.to_thread(self.parser.parse, frame, objects)
+        except AssistdError as exc:
+            log.warning("no observation after the failed robot phase", error=str(exc))
+            return None
 
     async def _dry_run(self, grounder: Grounder, plan: Plan, objects: ObjectMap) -> ActResult:
         """``arm.kind = "none"``: ground (every check runs) and log the motions, move nothing."""

@@ -22,11 +22,12 @@ post_marked, the current state the IDs refer to (a payload may leave out the cli
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol, get_args
 
-from assistd.types import DecisionStatus, Event, Plan, WaitAction
+from assistd.types import DecisionStatus, Event, Outcome, Plan, WaitAction
 
 Mode = Literal["proposed", "post_only", "always_on", "request_driven"]
 MODES: tuple[Mode, ...] = get_args(Mode)
@@ -91,12 +92,29 @@ def mode_images(mode: Mode, payload: PlannerPayload) -> list[tuple[str, bytes]]:
 
 
 @dataclass(frozen=True)
+class FailedAttempt:
+    """What a re-plan is told: the plan executed for this interaction, and what verification
+    saw afterwards (the paper: "failures trigger re-planning", §III-B)."""
+
+    event_id: str
+    plan: Plan
+    outcome: Outcome
+
+    def describe(self) -> tuple[str, str]:
+        """(the executed actions as JSON, the verification's finding) for a prompt."""
+        actions = json.dumps([a.model_dump(mode="json") for a in self.plan.actions])
+        label = self.outcome.failure or "failed"
+        return actions, f"{label}: {self.outcome.detail}" if self.outcome.detail else label
+
+
+@dataclass(frozen=True, slots=True)
 class PlanRequest:
-    """One decision to make."""
+    """One decision to make; ``failed`` is set when it plans again after a failure."""
 
     event: Event
     mode: Mode
     payload: PlannerPayload
+    failed: FailedAttempt | None = None
 
     @property
     def event_id(self) -> str:

@@ -8,6 +8,8 @@ Files (all UTF-8 text):
                                    request_driven): the observation format and paradigm
 ``request_driven_instruction.txt`` the one-sentence user instruction of request_driven
 ``reask.md``                       the follow-up after an unusable answer (``{reason}``)
+``replan.md``                      the note of a re-plan after a failed execution (``{plan}``:
+                                   the actions executed, ``{outcome}``: what verification saw)
 ``user.toml``                      captions and framing of the user message
 
 The user message interleaves captions and images (base64 JPEG data URLs), then lists every
@@ -94,6 +96,7 @@ class PromptSet:
     blocks: dict[Mode, str]
     instruction: str
     reask_template: str
+    replan_template: str
     user: dict[str, str]
     directory: Path
 
@@ -108,6 +111,10 @@ class PromptSet:
         reask = _read(root / "reask.md")
         if "{reason}" not in reask:
             raise ConfigError(f"{root / 'reask.md'}: the placeholder {{reason}} is missing")
+        replan = _read(root / "replan.md")
+        for marker in ("{plan}", "{outcome}"):
+            if marker not in replan:
+                raise ConfigError(f"{root / 'replan.md'}: the placeholder {marker} is missing")
         user_path = root / "user.toml"
         try:
             user_data = tomllib.loads(_read(user_path))
@@ -118,7 +125,7 @@ class PromptSet:
             raise ConfigError(f"{user_path}: missing text for {', '.join(missing)}")
         user = {k: str(user_data[k]) for k in _USER_KEYS}
         instruction = _read(root / "request_driven_instruction.txt")
-        return cls(system, blocks, instruction, reask, user, root)
+        return cls(system, blocks, instruction, reask, replan, user, root)
 
     # --- text ---------------------------------------------------------------------------
 
@@ -135,6 +142,7 @@ class PromptSet:
             "user": self.user,
             "instruction": self.instruction if mode == "request_driven" else "",
             "reask": self.reask_template,
+            "replan": self.replan_template,
         }
         canonical = json.dumps(material, sort_keys=True, ensure_ascii=False)
         return hashlib.sha256(canonical.encode("utf-8")).hexdigest()[:16]
@@ -159,8 +167,10 @@ class PromptSet:
         objects: Sequence[PayloadObject],
         *,
         image_detail: str | None = None,
+        failed: tuple[str, str] | None = None,
     ) -> list[Message]:
-        """The chat messages of the first question for one event."""
+        """The chat messages of the first question for one event; ``failed`` (the executed
+        actions, what verification saw) makes it a re-plan."""
         parts: list[dict[str, Any]] = []
         for index, (label, jpeg) in enumerate(images):
             parts.append({"type": "text", "text": self._caption(mode, label, index, len(images))})
@@ -174,6 +184,10 @@ class PromptSet:
             parts.append(
                 {"type": "text", "text": f"{self.user['instruction_intro']} {self.instruction}"}
             )
+        if failed is not None:
+            plan, outcome = failed
+            note = self.replan_template.replace("{plan}", plan).replace("{outcome}", outcome)
+            parts.append({"type": "text", "text": note})
         parts.append({"type": "text", "text": self.user["closing"]})
         return [
             {"role": "system", "content": self.system_prompt(mode)},

@@ -184,8 +184,9 @@ class VlmPlanner:
             return finish(None, f"payload: {exc}")
         _check_objects(request.payload, request)
         detail = self.config.image_detail if self.config.provider == "openai" else None
+        failed = request.failed.describe() if request.failed is not None else None
         messages = self.prompts.messages(
-            request.mode, images, request.payload.objects, image_detail=detail
+            request.mode, images, request.payload.objects, image_detail=detail, failed=failed
         )
         schema = plan_json_schema()
         deadline = decision.start + self.config.deadline_s

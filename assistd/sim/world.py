@@ -139,7 +139,13 @@ class World:
     blocks: dict[int, Block] = field(default_factory=dict)
     block_print: BlockPrint = field(default_factory=BlockPrint)
     """How every block's symbol is printed (see :mod:`assistd.sim.typefaces`)."""
+    slips: int = 0
+    """Grasps still to slip (a scripted fault): the gripper closes on the block, which slides
+    out of it, so the gripper ends closed on nothing and the block stays where it stood."""
     _held: _Held | None = field(default=None, repr=False)
+    _slipped: int | None = field(default=None, repr=False)
+    """The block that slipped out of the closing jaws (:attr:`slips`): the jaws pass it by,
+    without pushing it, until they have left it (lifted above it, or moved off it)."""
     _rng: np.random.Generator = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -273,6 +279,12 @@ class World:
                 best = (dist, block)
         if best is None:
             return None
+        if self._slipped is not None or self.slips > 0:
+            # Closing is reported again while the jaws travel: the block has slid out by then.
+            if self._slipped is None:
+                self.slips -= 1
+                self._slipped = best[1].id
+            return None
         block = best[1]
         offset = np.array([block.x - tx, block.y - ty, block.z - tz])
         self._held = _Held(block.id, offset, block.yaw - yaw)
@@ -291,7 +303,8 @@ class World:
         that neighbour out along the shortest way — the paper's "unintended collision".
         """
         obstacles: list[tuple[FloatArray, float]] = []  # (footprint, bottom z)
-        exclude: set[int] = set()
+        self._leave_slipped(tool)
+        exclude: set[int] = set() if self._slipped is None else {self._slipped}
         if self._held is not None:
             block = self.blocks[self._held.block_id]
             block.x = tool[0] + float(self._held.offset[0])
@@ -308,6 +321,13 @@ class World:
         for foot, bottom in obstacles:
             pushed.extend(self._push_out(foot, bottom, exclude))
         return sorted(set(pushed))
+
+    def _leave_slipped(self, tool: tuple[float, float, float]) -> None:
+        if self._slipped is None:
+            return
+        block = self.blocks[self._slipped]
+        if tool[2] > block.top_z or math.hypot(block.x - tool[0], block.y - tool[1]) > block.size:
+            self._slipped = None
 
     def gripper_open(self, tool: tuple[float, float, float], yaw: float = 0.0) -> int | None:
         """Release: the held block drops onto the table below with placement noise.
