@@ -19,6 +19,7 @@ from assistd.config import PlannerConfig, load_config
 from assistd.eval.metrics import score
 from assistd.eval.runner import EvalSettings, run_eval
 from assistd.loop.pipeline import Pipeline
+from assistd.session.event_dir import read_event_dir
 from assistd.session.reader import SessionReader
 from assistd.sources.sim import SimSource
 from assistd.types import DecisionStatus, Trigger
@@ -61,6 +62,10 @@ async def test_a_block_that_slips_is_planned_again_and_the_re_plan_completes_the
     event = json.loads((folder / "event.json").read_text())
     assert event["trigger"] == Trigger.REPLAN.value
     assert (folder / "plan.json").is_file()
+    # What it was told is in the folder too: `assistd plan` on it asks the same question.
+    failed = read_event_dir(folder).payload.failed
+    assert failed is not None and failed.event_id == "ev0002"
+    assert failed.outcome.failure == "Grasp" and failed.plan.actions == first.actions
 
 
 async def test_a_model_is_told_what_failed_and_its_re_plan_is_executed(

@@ -403,10 +403,11 @@ class Controller:
                  failure=act.outcome.failure)  # fmt: skip
         self.on_phase("planning")
         sub = Event(snapshot, act.after_map)
-        payload = await asyncio.to_thread(self.payloads, snapshot, act.after_map, self.mode)
-        self._write(self.sink.event(sub, payload))
         failed = FailedAttempt(f"{original}-r{n - 1}" if n > 1 else original, plan, act.outcome)
-        result, newer = await self._plan_or_newer(sub, payload, failed)
+        payload = await asyncio.to_thread(self.payloads, snapshot, act.after_map, self.mode)
+        payload = dataclasses.replace(payload, failed=failed)
+        self._write(self.sink.event(sub, payload))
+        result, newer = await self._plan_or_newer(sub, payload)
         if newer is not None:
             await self._record(
                 snapshot.event_id,
@@ -465,9 +466,9 @@ class Controller:
         return event, payload
 
     async def _plan_or_newer(
-        self, event: Event, payload: PlannerPayload, failed: FailedAttempt | None = None
+        self, event: Event, payload: PlannerPayload
     ) -> tuple[PlanResult | None, EventSnapshot | None]:
-        request = PlanRequest(event, self.mode, payload, failed)
+        request = PlanRequest(event, self.mode, payload)
         if self.mode == "always_on":
             # The baseline's schedule is the trigger: its next query waits for this answer
             # instead of superseding it (the trigger is held while the planner works).

@@ -52,12 +52,31 @@ class PayloadObject:
 
 
 @dataclass(frozen=True, slots=True)
+class FailedAttempt:
+    """What a re-plan is told: the plan executed for this interaction, and what verification
+    saw afterwards (the paper: "failures trigger re-planning", §III-B)."""
+
+    event_id: str
+    plan: Plan
+    outcome: Outcome
+
+    def describe(self) -> tuple[str, str]:
+        """(the executed actions as JSON, the verification's finding) for a prompt."""
+        actions = json.dumps([a.model_dump(mode="json") for a in self.plan.actions])
+        label = self.outcome.failure or "failed"
+        return actions, f"{label}: {self.outcome.detail}" if self.outcome.detail else label
+
+
+@dataclass(frozen=True, slots=True)
 class PlannerPayload:
     """The encoded event payload E: labelled JPEG images and the ID list."""
 
     images: tuple[tuple[str, bytes], ...]
     """(label, JPEG bytes), labels as in the module docstring."""
     objects: tuple[PayloadObject, ...]
+    failed: FailedAttempt | None = None
+    """Set for a re-plan: the plan executed for this interaction and what verification saw
+    (told to the model, recorded in the event folder)."""
 
     def image(self, label: str) -> bytes | None:
         return next((data for name, data in self.images if name == label), None)
@@ -92,29 +111,12 @@ def mode_images(mode: Mode, payload: PlannerPayload) -> list[tuple[str, bytes]]:
 
 
 @dataclass(frozen=True)
-class FailedAttempt:
-    """What a re-plan is told: the plan executed for this interaction, and what verification
-    saw afterwards (the paper: "failures trigger re-planning", §III-B)."""
-
-    event_id: str
-    plan: Plan
-    outcome: Outcome
-
-    def describe(self) -> tuple[str, str]:
-        """(the executed actions as JSON, the verification's finding) for a prompt."""
-        actions = json.dumps([a.model_dump(mode="json") for a in self.plan.actions])
-        label = self.outcome.failure or "failed"
-        return actions, f"{label}: {self.outcome.detail}" if self.outcome.detail else label
-
-
-@dataclass(frozen=True, slots=True)
 class PlanRequest:
-    """One decision to make; ``failed`` is set when it plans again after a failure."""
+    """One decision to make."""
 
     event: Event
     mode: Mode
     payload: PlannerPayload
-    failed: FailedAttempt | None = None
 
     @property
     def event_id(self) -> str:

@@ -184,7 +184,7 @@ class VlmPlanner:
             return finish(None, f"payload: {exc}")
         _check_objects(request.payload, request)
         detail = self.config.image_detail if self.config.provider == "openai" else None
-        failed = request.failed.describe() if request.failed is not None else None
+        failed = request.payload.failed.describe() if request.payload.failed else None
         messages = self.prompts.messages(
             request.mode, images, request.payload.objects, image_detail=detail, failed=failed
         )

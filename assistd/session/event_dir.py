@@ -40,6 +40,7 @@ from assistd.planning.base import (
     CLIP_PREFIX,
     POST_MARKED,
     PRE,
+    FailedAttempt,
     PayloadObject,
     PlannerPayload,
     PlanResult,
@@ -54,6 +55,8 @@ from assistd.types import (
     Intrinsics,
     ObjectInstance,
     ObjectMap,
+    Outcome,
+    Plan,
     Trigger,
     implied_model,
 )
@@ -169,6 +172,12 @@ def write_event_dir(
             for o in payload.objects
         ],
     }
+    if payload.failed is not None:
+        meta["failed_attempt"] = {
+            "event_id": payload.failed.event_id,
+            "plan": payload.failed.plan.model_dump(mode="json"),
+            "outcome": payload.failed.outcome.model_dump(mode="json"),
+        }
     write_json(path / EVENT_FILE, meta, ensure_ascii=False)
     return path
 
@@ -351,5 +360,20 @@ def read_event_dir(path: Path) -> EventDir:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise SessionError(f"{path / EVENT_FILE}: {type(exc).__name__}: {exc}") from exc
-    payload = PlannerPayload(tuple(images), payload_objects)
+    payload = PlannerPayload(tuple(images), payload_objects, _failed_attempt(path, meta))
     return EventDir(path, Event(snapshot, object_map), payload, meta)
+
+
+def _failed_attempt(path: Path, meta: dict[str, Any]) -> FailedAttempt | None:
+    """A re-plan's record of the plan that failed (``event.json``'s ``failed_attempt``)."""
+    data = meta.get("failed_attempt")
+    if data is None:
+        return None
+    try:
+        return FailedAttempt(
+            str(data["event_id"]),
+            Plan.model_validate(data["plan"]),
+            Outcome.model_validate(data["outcome"]),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SessionError(f"{path / EVENT_FILE}: failed_attempt: {exc}") from exc
