@@ -298,15 +298,7 @@ class Controller:
         self._write(self.sink.event(event, payload))
         result, newer = await self._plan_or_newer(event, payload)
         if newer is not None:
-            self.stats.stale_in_flight += 1
-            log_.info("plan stale: a new event arrived while planning", newer=newer.event_id)
-            await self._record(
-                snapshot.event_id,
-                DecisionStatus.STALE,
-                started,
-                reason=f"superseded by {newer.event_id} while the planner was working",
-            )
-            self.on_event(newer)
+            await self._superseded(snapshot.event_id, started, newer)
             return newer
         assert result is not None
         newer, act = await self._carry_out(event, result, started)
@@ -384,6 +376,22 @@ class Controller:
             self.previous_map = act.verify_map
         return None, None if act.dry_run else act
 
+    async def _superseded(
+        self, event_id: str, started: float, newer: EventSnapshot, replan_of: str | None = None
+    ) -> None:
+        """Record ``event_id`` as stale: ``newer`` arrived while the planner was working."""
+        self.stats.stale_in_flight += 1
+        log.info("plan stale: a new event arrived while planning", event_id=event_id,
+                 newer=newer.event_id)  # fmt: skip
+        await self._record(
+            event_id,
+            DecisionStatus.STALE,
+            started,
+            reason=f"superseded by {newer.event_id} while the planner was working",
+            replan_of=replan_of,
+        )
+        self.on_event(newer)
+
     async def _replan(
         self, event: Event, plan: Plan, act: ActResult, n: int
     ) -> tuple[EventSnapshot | None, ActResult | None, Plan | None]:
@@ -409,14 +417,7 @@ class Controller:
         self._write(self.sink.event(sub, payload))
         result, newer = await self._plan_or_newer(sub, payload)
         if newer is not None:
-            await self._record(
-                snapshot.event_id,
-                DecisionStatus.STALE,
-                started,
-                reason=f"superseded by {newer.event_id} while the planner was working",
-                replan_of=original,
-            )
-            self.on_event(newer)
+            await self._superseded(snapshot.event_id, started, newer, replan_of=original)
             return newer, None, None
         assert result is not None
         newer, again = await self._carry_out(sub, result, started)
