@@ -330,8 +330,10 @@ async def test_a_serial_port_that_goes_silent_or_away_mid_motion_fails_the_decis
     pipeline, code = await run_loop(config, tmp_path / "s", max_events=3, inject=fault_mid_motion)
     assert code == 0 and pipeline.supervisor.failure is None
     decisions = check_session(tmp_path / "s")
-    # The daemon went on monitoring and decided the next event.
-    assert [d.status for d in decisions] == [
+    # The daemon went on monitoring and decided the next event. (The demo's person goes on
+    # after "4-6=": a fourth event may be detected before the stop that --max-events asks for
+    # takes effect, and it gets its decision too.)
+    assert [d.status for d in decisions][:3] == [
         DecisionStatus.WAITED,
         DecisionStatus.FAILED,
         DecisionStatus.WAITED,
