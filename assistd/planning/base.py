@@ -177,6 +177,26 @@ class PlanResult:
     response_record: dict[str, Any] = field(default_factory=dict)
     """Every raw response, enough for :mod:`assistd.planning.replay`: ``response.json``."""
 
+    @classmethod
+    def for_request(
+        cls,
+        planner: str,
+        request: PlanRequest,
+        plan: Plan | None,
+        rejection_reason: str | None,
+        **recorded: Any,
+    ) -> PlanResult:
+        """``planner``'s answer for ``request`` (its mode and event id): the plan or the
+        rejection reason, with the other fields (``latency_s``, ``calls``, ...) by keyword."""
+        return cls(
+            planner=planner,
+            mode=request.mode,
+            event_id=request.event_id,
+            plan=plan,
+            rejection_reason=rejection_reason,
+            **recorded,
+        )
+
     def __post_init__(self) -> None:
         if (self.plan is None) == (self.rejection_reason is None):
             raise ValueError("a PlanResult has either a plan or a rejection reason")

@@ -173,13 +173,7 @@ class ReplayPlanner:
         return None
 
     def _reject(self, request: PlanRequest, reason: str) -> PlanResult:
-        return PlanResult(
-            planner=self.name,
-            mode=request.mode,
-            event_id=request.event_id,
-            plan=None,
-            rejection_reason=reason,
-        )
+        return PlanResult.for_request(self.name, request, None, reason)
 
     async def plan(self, request: PlanRequest) -> PlanResult:
         index, self._index = self._index, self._index + 1
@@ -207,12 +201,11 @@ class ReplayPlanner:
             limits=Limits(),
             ground_check=self.ground_check,
         )
-        return PlanResult(
-            planner=self.name,
-            mode=request.mode,
-            event_id=request.event_id,
-            plan=validation.plan,
-            rejection_reason=None if validation.ok else f"invalid plan: {validation.reason}",
+        return PlanResult.for_request(
+            self.name,
+            request,
+            validation.plan,
+            None if validation.ok else f"invalid plan: {validation.reason}",
             raw_answer=answer,
             request_record={"planner": self.name, "source": self.source},
             response_record=dict(record),

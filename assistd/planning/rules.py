@@ -252,12 +252,11 @@ class RulesPlanner:
         except Exception as exc:  # the planner stage never raises: a bug becomes a rejection
             log.exception("rules planner failed", event_id=request.event_id)
             answer, accepted, reason = None, None, f"planner error: {type(exc).__name__}: {exc}"
-        result = PlanResult(
-            planner=self.name,
-            mode=request.mode,
-            event_id=request.event_id,
-            plan=accepted,
-            rejection_reason=reason,
+        result = PlanResult.for_request(
+            self.name,
+            request,
+            accepted,
+            reason,
             prompt_version=None,
             latency_s=time.monotonic() - start,
             raw_answer=answer,

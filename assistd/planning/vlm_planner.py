@@ -228,12 +228,11 @@ class VlmPlanner:
 
     def _result(self, decision: _Decision, plan: Any, reason: str | None) -> PlanResult:
         cfg, request, version = self.config, decision.request, decision.version
-        return PlanResult(
-            planner=self.name,
-            mode=request.mode,
-            event_id=request.event_id,
-            plan=plan,
-            rejection_reason=reason,
+        return PlanResult.for_request(
+            self.name,
+            request,
+            plan,
+            reason,
             prompt_version=version,
             latency_s=max(0.0, self._clock() - decision.start),
             calls=tuple(decision.calls),

@@ -81,7 +81,7 @@ class Firmware(Arm):
             Cmd.CLEAR_COMMAND_QUEUE: self._h_clear_queue,
             Cmd.CHECK_ASYNC_OR_SYNC: const(b"\x01"),
             Cmd.GET_ERROR_INFO: flag(lambda: self.error),
-            Cmd.CLEAR_ERROR_INFO: self._h_clear_error,
+            Cmd.CLEAR_ERROR_INFO: self._set_to("error", NO_ERROR),
             Cmd.POWER_ON: self._h_power_on,
             Cmd.POWER_OFF: self._h_power_off,
             Cmd.IS_POWER_ON: flag(lambda: int(self.powered)),
@@ -98,9 +98,10 @@ class Firmware(Arm):
             Cmd.GET_COORDS: self._h_get_coords,
             Cmd.SEND_COORD: self._h_send_coord,
             Cmd.SEND_COORDS: self._h_send_coords,
-            Cmd.PAUSE: self._h_pause,
+            # Paused even when idle: a motion sent while paused waits for resume (or stop).
+            Cmd.PAUSE: self._set_to("paused", True),
             Cmd.IS_PAUSED: flag(lambda: int(self.paused)),
-            Cmd.RESUME: self._h_resume,
+            Cmd.RESUME: self._set_to("paused", False),
             Cmd.STOP: self._h_stop,
             Cmd.IS_IN_POSITION: self._h_is_in_position,
             Cmd.IS_MOVING: flag(lambda: int(self.moving())),
@@ -167,6 +168,13 @@ class Firmware(Arm):
 
         return handler
 
+    def _set_to(self, attr: str, value: object) -> Callable[[bytes], bytes | None]:
+        def handler(_p: bytes) -> bytes:
+            setattr(self, attr, value)
+            return ACK
+
+        return handler
+
     @staticmethod
     def _encoder(angle: float) -> float:
         return 2048.0 + angle * _ENCODER_PER_DEG
@@ -175,10 +183,6 @@ class Firmware(Arm):
 
     def _h_clear_queue(self, _p: bytes) -> bytes:
         self.queue.clear()
-        return ACK
-
-    def _h_clear_error(self, _p: bytes) -> bytes:
-        self.error = NO_ERROR
         return ACK
 
     def _h_power_on(self, _p: bytes) -> bytes:
@@ -223,15 +227,6 @@ class Firmware(Arm):
     def _h_send_coords(self, p: bytes) -> bytes:
         mode = p[13] if len(p) >= 14 else self.movement_type
         self._move_coords(decode_coords(p), p[12], linear=mode == 1)
-        return ACK
-
-    def _h_pause(self, _p: bytes) -> bytes:
-        # Paused even when idle: a motion sent while paused waits for resume (or stop).
-        self.paused = True
-        return ACK
-
-    def _h_resume(self, _p: bytes) -> bytes:
-        self.paused = False
         return ACK
 
     def _h_stop(self, _p: bytes) -> bytes:
