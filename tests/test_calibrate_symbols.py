@@ -33,7 +33,7 @@ from assistd.sim.world import World
 FONT = "DkgHandwriting Regular"
 TAUGHT_ON = "demo"
 """Eight blocks: 2 + 3 = in the row, 5 7 1 8 and two more in the tray."""
-SAME_PRINT = "sim40-24-add-unsolvable"
+SAME_PRINT = "sim40-21-add-unsolvable"
 """Another scenario, in the same face, whose symbols are all among demo's."""
 SMALLER_PRINT = "sim40-01-add-solvable"
 """The same face and symbols, printed 17% smaller (each scenario seeds its own height)."""
@@ -142,7 +142,7 @@ def test_taught_faces_read_the_handwriting_the_default_reader_does_not(
     default_right = sum(b.reading.symbol == t for b, t in zip(blocks, truths, strict=True))
     assert default_right < len(blocks)
     other_before = read_scene(config, SAME_PRINT, seed=1)
-    assert other_before[1] < other_before[0]  # 3 of 7 measured
+    assert other_before[1] < other_before[0]  # 2 of 6 measured
 
     labels = ",".join(f"{b.number}={t}" for b, t in zip(blocks, truths, strict=True))
     image = tmp_path / "marked.png"
@@ -169,7 +169,7 @@ def test_taught_faces_read_the_handwriting_the_default_reader_does_not(
 
     # The daemon's parser, from the same config, now reads another scene in this face.
     blocks_n, right, misread = read_scene(config, SAME_PRINT, seed=1)
-    assert (right, misread) == (blocks_n, 0) == (7, 0)
+    assert (right, misread) == (blocks_n, 0) == (6, 0)
     # Printed smaller, the same symbols: abstentions (2 of 7 measured), no misread.
     blocks_n, right, misread = read_scene(config, SMALLER_PRINT, seed=1)
     assert misread == 0 and right >= 5

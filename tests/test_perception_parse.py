@@ -386,7 +386,8 @@ def test_a_pen_lying_against_a_block_stays_an_object(
 ) -> None:
     """Lower than the block, touching it and narrower than any block, as the old rule (narrow
     and lower) wanted a side face; but it stands beside the block's footprint, not under its
-    top, so every piece the segmenter made of it stays an object (an obstacle for grounding)."""
+    top, so it stays an object (an obstacle for grounding): one, whatever number of pieces the
+    segmenter made of it (perception/non_blocks.py)."""
     scene = next(s for s in scenes if s.kind == "rotated")
     frame = _with_a_pen(scene, cal, 0.03)
     geo = parser.measure(frame)
@@ -394,8 +395,8 @@ def test_a_pen_lying_against_a_block_stays_an_object(
     pen_pieces = sum(m is not None and m.size_m[2] < 0.02 for m in measured)
     assert pen_pieces >= 1
     parsed = parser.parse(frame)
-    assert sum(parsed[i].size_m[2] < 0.02 for i in parsed.ids()) == pen_pieces
-    assert len(parsed) == len(scene.world) + pen_pieces
+    assert sum(parsed[i].size_m[2] < 0.02 for i in parsed.ids()) == 1
+    assert len(parsed) == len(scene.world) + 1
 
 
 def test_a_narrow_piece_that_touches_nothing_is_still_an_object(

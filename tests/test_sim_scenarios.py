@@ -133,9 +133,11 @@ def test_layout_is_a_written_expression(cal: Calibration) -> None:
         for action in sc.actions:
             assert action.block_id in tray
             assert initial.block(action.block_id).symbol == action.symbol
-        # Symbols read upright in the camera image: yaw ≈ the reading direction.
+        # Symbols read upright in the camera image: yaw ≈ the reading direction (an
+        # unaligned row's blocks are turned up to 16°, see test_sim_richer_scenes).
+        turn = 0.15 if sc.aligned else math.radians(17.0)
         for block in world:
-            assert abs(math.remainder(block.yaw - math.atan2(r[1], r[0]), math.tau)) < 0.15
+            assert abs(math.remainder(block.yaw - math.atan2(r[1], r[0]), math.tau)) < turn
 
 
 def test_named_scenarios(cal: Calibration) -> None:

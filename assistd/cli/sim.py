@@ -17,7 +17,7 @@ sim_app = typer.Typer(help="The simulated workspace: scenarios, pictures, record
 def sim_list(
     suite: Annotated[str, typer.Option(help="Suite: sim40, smoke or demo.")] = "sim40",
 ) -> None:
-    """List a suite's scenarios with their label and expected result."""
+    """List a suite's scenarios: label, expression, and what makes the scene richer."""
     from assistd.sim.scenarios import suite as load_suite
 
     try:
@@ -25,7 +25,8 @@ def sim_list(
     except (AssistdError, KeyError, ValueError) as exc:
         _fail(ConfigError(f"--suite {suite}: {exc}"))
     for scenario in scenarios:
-        typer.echo(f"{scenario.id:32s} {scenario.label:10s} {scenario.expression}")
+        line = f"{scenario.id:32s} {scenario.label:10s} {scenario.expression:10s}"
+        typer.echo(f"{line} {', '.join(scenario.richer())}".rstrip())
 
 
 @sim_app.command("export")

@@ -160,7 +160,11 @@ class PerceptionConfig(Section):
     by ``workspace_margin_mm`` (a block just out of reach can still be a reference)."""
     workspace_margin_mm: float = Field(default=50.0, ge=0)
     max_object_height_mm: float = Field(default=80.0, gt=0)
-    """Taller things (the arm, a forearm) are not objects."""
+    """Taller things (the arm, a forearm, a mug) are not objects, nor is anything touching
+    them (a mug's side, cut off its rim)."""
+    low_object_height_mm: float = Field(default=20.0, gt=0)
+    """Lower than any block (the task's stand 30 mm): a pen, a cable. Touching pieces of such
+    a thing are one object (perception/low_objects.py)."""
     device: str = "cpu"
     """Where FastSAM runs: ``cpu``, ``cuda`` or ``cuda:N``."""
     min_height_mm: float = Field(default=8.0, gt=0)

@@ -2,8 +2,9 @@
 point.
 
 A trial is one scenario of a suite in one mode. The scene starts with every human action but
-the last one already done (so the trial holds exactly one decision point, as the paper's do);
-the scripted person performs the last action; the whole daemon pipeline runs — the monitor
+the last interaction's already done (so the trial holds exactly one decision point, as the
+paper's do); the scripted person performs the last interaction (one move, or two without the
+hand leaving); the whole daemon pipeline runs — the monitor
 (or the always-on trigger), the parser, the planner, the emulated arm through pymycobot, the
 verification — and the trial ends after its decision and robot phase. Always-on queries on its
 schedule until a confident decision (:func:`is_confident`), at most three queries (the paper's
@@ -65,12 +66,14 @@ class EvalSettings:
 
 
 def one_decision_point(scenario: Scenario) -> Scenario:
-    """The scenario with every human action but the last already done."""
-    if len(scenario.actions) <= 1:
+    """The scenario with every human action but those of the last interaction already done
+    (one move, or two chained ones)."""
+    last = scenario.last_interaction()
+    if len(last) == len(scenario.actions):
         return scenario
-    done = {a.block_id: a.target for a in scenario.actions[:-1]}
+    done = {a.block_id: a.target for a in scenario.actions[: len(scenario.actions) - len(last)]}
     blocks = tuple(replace(b, pose=done[b.id]) if b.id in done else b for b in scenario.blocks)
-    return replace(scenario, blocks=blocks, actions=scenario.actions[-1:])
+    return replace(scenario, blocks=blocks, actions=last)
 
 
 class _Recorder:

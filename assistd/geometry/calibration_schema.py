@@ -138,6 +138,10 @@ class BoxEnvelope(BaseModel):
     def contains_xy(self, x: float, y: float) -> bool:
         return self.min[0] <= x <= self.max[0] and self.min[1] <= y <= self.max[1]
 
+    def bounds_xy(self) -> Rect:
+        """The envelope's extent on the table."""
+        return Rect(min=(self.min[0], self.min[1]), max=(self.max[0], self.max[1]))
+
 
 class PolygonEnvelope(BaseModel):
     """A vertical prism: a simple polygon on the table between ``z_min`` and ``z_max``."""
@@ -163,6 +167,11 @@ class PolygonEnvelope(BaseModel):
     @property
     def z_range(self) -> tuple[float, float]:
         return (self.z_min, self.z_max)
+
+    def bounds_xy(self) -> Rect:
+        """The bounding rectangle of the polygon on the table."""
+        xs, ys = zip(*self.polygon, strict=True)
+        return Rect(min=(min(xs), min(ys)), max=(max(xs), max(ys)))
 
     def contains_xy(self, x: float, y: float) -> bool:
         # Even-odd ray casting; the polygon is small, so a loop over its edges is fine.

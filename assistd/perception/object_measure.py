@@ -116,8 +116,12 @@ def measure_object(
     top_height_m: float | None,
     fallback_height_m: float,
     clearance_m: float,
+    low_m: float = 0.0,
 ) -> MeasuredObject | None:
-    """Top, centroid, footprint and grasp of one instance (None if it has no top at all)."""
+    """Top, centroid, footprint and grasp of one instance (None if it has no top at all).
+
+    An object whose top stands lower than ``low_m`` (a pen: its rounded top has no flat
+    region to speak of) is measured over its whole mask."""
     shape = instance.mask.shape
     x0, y0, x1, y1 = instance.box
     x0, y0 = max(x0 - _PAD, 0), max(y0 - _PAD, 0)
@@ -135,7 +139,7 @@ def measure_object(
         # Measured pixels must be at the top's height; unmeasured ones go by their light.
         candidate &= (level & ~surfaces.steep[window]) | ~geo.valid[window]
     top = _main_region(candidate)
-    if np.count_nonzero(top) < 10:
+    if np.count_nonzero(top) < 10 or (measured and h_top < low_m):
         top = mask
     ys, xs = np.nonzero(top)
     if ys.size < 3:

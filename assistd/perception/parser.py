@@ -14,11 +14,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from assistd.config import Config, PerceptionConfig
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 from assistd.perception.glyph_features import rectify_top
+from assistd.perception.non_blocks import join_low_pieces, standing_patches, tall_parts
 from assistd.perception.object_map import assign_ids, build_object_map
 from assistd.perception.object_measure import (
     MeasuredObject,
@@ -33,6 +35,8 @@ from assistd.perception.table_plane import SceneGeometry, TablePlane, measure_sc
 from assistd.types import Frame, ObjectMap
 
 _log = get_logger("assistd.perception.parser")
+
+BoolArray = npt.NDArray[np.bool_]
 
 FALLBACK_HEIGHT_M = 0.030
 """Top height assumed for an object without depth when no object of the frame has any
@@ -62,9 +66,13 @@ class Parser:
     """When set, only objects standing inside its envelope are objects (the arm at its
     observation pose, the person's sleeve at the table's edge are not)."""
 
-    def _in_workspace(self, obj: MeasuredObject) -> bool:
-        if obj.size_m[2] * 1000.0 > self.config.max_object_height_mm:
+    def _is_object(self, obj: MeasuredObject, tall: BoolArray | None) -> bool:
+        """Whether a measured piece is an object of the map (see PerceptionConfig)."""
+        height_mm = obj.size_m[2] * 1000.0
+        if height_mm > self.config.max_object_height_mm:
             return False  # taller than anything the gripper can take: the arm, a forearm
+        if tall is not None and np.count_nonzero(tall[obj.mask]) * 2 > np.count_nonzero(obj.mask):
+            return False  # part of something too tall: a mug's side
         if self.workspace is None:
             return True
         x, y, _ = self.workspace.camera_to_base(np.asarray(obj.centroid_cam, np.float64))
@@ -119,7 +127,13 @@ class Parser:
         merged = absorb_slivers(instances, measured, geo, self.config.max_object_height_mm / 1000.0)
         if merged is not None:  # a block's side cut off it: measure the block whole
             instances, measured = merged, self._measure(frame, geo, merged)
-        objects = [obj for obj in measured if obj is not None and self._in_workspace(obj)]
+        c = self.config
+        patches = standing_patches(geo, c.min_height_mm / 1000.0)
+        joined = join_low_pieces(instances, measured, c.low_object_height_mm / 1000.0, patches)
+        if joined is not None:  # a pen in pieces: measure it whole
+            instances, measured = joined, self._measure(frame, geo, joined)
+        tall = tall_parts(geo, patches, c.max_object_height_mm / 1000.0)
+        objects = [obj for obj in measured if obj is not None and self._is_object(obj, tall)]
         timings["measure_ms"] = _ms(mark)
 
         mark = time.perf_counter()
@@ -153,9 +167,10 @@ class Parser:
         known = [h for h in heights if h is not None]
         fallback = float(np.median(known)) if known else FALLBACK_HEIGHT_M
         clearance = self.config.grasp_clearance_mm / 1000.0
+        low = self.config.low_object_height_mm / 1000.0
         surfaces = SurfaceMaps.compute(frame, geo, instances)
         return [
-            measure_object(geo, surfaces, inst, h, fallback, clearance)
+            measure_object(geo, surfaces, inst, h, fallback, clearance, low)
             for inst, h in zip(instances, heights, strict=True)
         ]
 

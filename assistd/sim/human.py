@@ -29,13 +29,16 @@ class Move:
     """Take block ``block_id`` from wherever it rests and put it down at ``target``.
 
     ``hesitate_s`` > 0 stops the hand dead over the table for that long, mid-reach (before
-    grasping) or mid-carry (block in hand), as a person deciding would.
+    grasping) or mid-carry (block in hand), as a person deciding would. ``chained`` starts
+    where the move before it ended, without the hand going back out of view in between (one
+    interaction that moves two blocks).
     """
 
     block_id: int
     target: Pose2D
     hesitate_s: float = 0.0
     hesitate_at: Literal["reach", "carry"] = "carry"
+    chained: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -41,6 +41,8 @@ class _Planner:
         self.index = first_index
         self.rest = style.rest_point()
         self.table_z = world.table_z
+        self.hand: FloatArray | None = None
+        """Where the last move left the hand when the next one is chained to it."""
 
     def duration(self, a: FloatArray, b: FloatArray, speed: float) -> float:
         d = float(np.linalg.norm(b - a))
@@ -51,8 +53,12 @@ class _Planner:
         j = self.style.timing_jitter
         return seconds * (1.0 + float(self.rng.uniform(-j, j)))
 
-    def move(self, step: Move, t: float) -> Gesture:
+    def move(self, step: Move, t: float, *, stay: bool = False) -> Gesture:
+        """The gesture of ``step`` from ``t``: from rest, or, when ``step`` is chained, from
+        where the move before left the hand; back to rest unless ``stay`` (the next move is
+        chained to this one)."""
         st = self.style
+        start = self.hand if step.chained else None
         block = self.world.block(step.block_id)
         pick = block.pose
         grip_z = self.table_z + block.height - PINCH_BELOW_TOP_M
@@ -83,7 +89,10 @@ class _Planner:
             return t1
 
         yaw0 = pick.yaw
-        key(t, self.rest, 0.3, yaw0, "absent")
+        if start is None:
+            key(t, self.rest, 0.3, yaw0, "absent")
+        else:
+            key(t, start, 1.0, yaw0, "retreat")
         above_pick = pick_g + lift
         if step.hesitate_s > 0 and step.hesitate_at == "reach":
             # Stop over the table short of the block: a person making up their mind.
@@ -106,8 +115,10 @@ class _Planner:
         go(above_place, 0.0, placed.yaw, "carry", st.reach_speed_m_s)
         release_t = go(place_g, 0.0, placed.yaw, "place", st.fine_speed_m_s)
         wait(self.jitter(st.release_s), 1.0, placed.yaw, "release")
-        go(place_g + lift, 1.0, placed.yaw, "retreat", st.fine_speed_m_s)
-        end_t = go(self.rest, 0.3, placed.yaw, "retreat", st.reach_speed_m_s)
+        end_t = go(place_g + lift, 1.0, placed.yaw, "retreat", st.fine_speed_m_s)
+        self.hand = place_g + lift if stay else None
+        if not stay:
+            end_t = go(self.rest, 0.3, placed.yaw, "retreat", st.reach_speed_m_s)
 
         self.world.move_block(step.block_id, placed)
         truth = ActionTruth(
@@ -214,16 +225,19 @@ def plan_human(
         raise ValueError(f"HumanStyle.rest {style.rest} is in the camera's view")
     t = start_t + style.lead_in_s
     gestures: list[Gesture] = []
-    for step in steps:
+    for i, step in enumerate(steps):
         if isinstance(step, Pause):
             t += step.seconds
             continue
-        if gestures:
+        chained = isinstance(step, Move) and step.chained and planner.hand is not None
+        if gestures and not chained:
             t += float(rng.uniform(*style.idle_s))
         if isinstance(step, Move):
             if step.block_id not in planner.world.blocks:
                 raise ValueError(f"Move: no block {step.block_id} in the world")
-            gesture = planner.move(step, t)
+            after = steps[i + 1] if i + 1 < len(steps) else None
+            stay = isinstance(after, Move) and after.chained
+            gesture = planner.move(step, t, stay=stay)
         else:
             gesture = planner.hover(step, t)
         gestures.append(gesture)
@@ -252,18 +266,19 @@ def _with(truth: ActionTruth, **changes: object) -> ActionTruth:
 
 
 def steps_for(
-    actions: Sequence[tuple[int, Pose2D]],
+    actions: Sequence[tuple[int, Pose2D, bool]],
     style: HumanStyle,
     seed: int | Sequence[int] = 0,
 ) -> list[Step]:
-    """Moves for (block id, target) pairs; each hesitates with ``style.hesitation_prob``."""
+    """Moves for (block id, target, chained) triples; each hesitates with
+    ``style.hesitation_prob``; a chained one follows the move before it in one interaction."""
     rng = np.random.default_rng([*_key(seed), 73])
     steps: list[Step] = []
-    for block_id, target in actions:
+    for block_id, target, chained in actions:
         hesitate = 0.0
         where: Literal["reach", "carry"] = "carry"
         if rng.random() < style.hesitation_prob:
             hesitate = float(rng.uniform(*style.hesitation_s))
             where = "reach" if rng.random() < 0.5 else "carry"
-        steps.append(Move(block_id, target, hesitate, where))
+        steps.append(Move(block_id, target, hesitate, where, chained=chained))
     return steps

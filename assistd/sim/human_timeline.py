@@ -48,9 +48,11 @@ class ActionTruth:
     index: int
     kind: Literal["move", "hover"]
     start_t: float
-    """The hand leaves its rest pose (out of view)."""
+    """The hand leaves its rest pose (out of view), or the gesture before it ends when this
+    one is chained to it."""
     end_t: float
-    """The hand is back at rest (out of view)."""
+    """The hand is back at rest (out of view), or over the placed block when the next
+    gesture is chained to this one."""
     visible_from_t: float | None
     visible_until_t: float | None
     block_id: int | None = None

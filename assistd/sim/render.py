@@ -190,6 +190,9 @@ class Renderer(RendererBase):
             self._block_shadow(target, block, world.table_z)
         for block in blocks:
             self._block(target, block, world.block_print)
+        for prop in world.props:
+            for prim in prop.primitives(world.table_z):
+                self._primitive(target, prim)
         for prim in primitives:
             self._primitive(target, prim)
         color = self._sensor.finish_color(target.color, rng, gain)

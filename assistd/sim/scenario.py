@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from assistd.geometry.calibration_schema import Rect
+from assistd.sim.props import Prop
 from assistd.sim.typefaces import BlockPrint, choose_print
 from assistd.sim.world import BLOCK_HEIGHT_M, BLOCK_SIZE_M, Pose2D, World
 
@@ -48,6 +49,10 @@ class HumanAction:
     symbol: str
     target: Pose2D
     kind: Literal["move"] = "move"
+    chained: bool = False
+    """Part of the same interaction as the action before: the hand goes from that block
+    straight to this one, without leaving the camera's view (the case study's "3" then
+    "=")."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,10 @@ class Scenario:
     reading_dir: tuple[float, float]
     block_size: float = BLOCK_SIZE_M
     block_height: float = BLOCK_HEIGHT_M
+    props: tuple[Prop, ...] = ()
+    """Distractors: objects on the table that are not blocks."""
+    aligned: bool = True
+    """False: the expression's blocks stand off the row and turned, as put down in a hurry."""
 
     @property
     def solvable(self) -> bool:
@@ -93,6 +102,7 @@ class Scenario:
             reading_dir=self.reading_dir,
             seed=self.seed if seed is None else seed,
             block_print=self.block_print(typeface),
+            props=self.props,
         )
         for spec in self.blocks:
             world.add_block(
@@ -110,6 +120,21 @@ class Scenario:
         for action in self.actions:
             world.move_block(action.block_id, action.target)
         return world
+
+    def last_interaction(self) -> tuple[HumanAction, ...]:
+        """The actions of the person's last interaction: the last one and those chained to it."""
+        start = len(self.actions) - 1
+        while start > 0 and self.actions[start].chained:
+            start -= 1
+        return self.actions[max(start, 0) :]
+
+    def richer(self) -> list[str]:
+        """What makes the scene richer than a single move on a tidy table, in words."""
+        out = ["two blocks in one go"] if len(self.last_interaction()) > 1 else []
+        out += [f"a {prop.kind}" for prop in self.props]
+        if not self.aligned:
+            out.append("off the row")
+        return out
 
     def candidates(self) -> list[str]:
         """Symbols left in the tray once the human is done, sorted."""

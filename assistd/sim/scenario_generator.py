@@ -11,11 +11,14 @@ from __future__ import annotations
 import math
 import random
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 
 from assistd.geometry.calibration import Calibration, load_default
 from assistd.geometry.calibration_schema import Rect
+from assistd.sim.footprints import rect_corners, separation
+from assistd.sim.props import CLEARANCE_M, PROP_KINDS, Prop
 from assistd.sim.scenario import (
     OPERATOR_NAMES,
     BlockSpec,
@@ -28,6 +31,7 @@ from assistd.sim.scenario import (
     Unsolvable,
 )
 from assistd.sim.world import BLOCK_SIZE_M, Pose2D
+from assistd.types import Intrinsics
 
 _GAP_RANGE_M = (0.002, 0.008)  # between blocks of a written expression (the task allows 0–10)
 _RESULT_GAP_M = 0.005  # where the result should go: right of "=" at the typical gap
@@ -112,12 +116,22 @@ def generate(
     calibration: Calibration | None = None,
     scenario_id: str | None = None,
     distractors: tuple[int, int] = (2, 4),
+    together: bool = False,
+    props: int = 0,
+    aligned: bool = True,
 ) -> Scenario:
-    """One scenario; deterministic in its arguments. Retries successive seeds internally."""
+    """One scenario; deterministic in its arguments. Retries successive seeds internally.
+
+    ``distractors`` bounds the tray's extra blocks. ``together`` makes the last operand and
+    ``=`` one interaction (pattern ``operand_equals`` only); ``props`` puts that many things
+    that are not blocks on the table; ``aligned=False`` turns the expression's blocks and
+    sets them off the row. These draw from their own random streams, so a scenario without
+    them is laid out exactly as before they existed.
+    """
     cal = calibration or load_default()
     for attempt in range(50):
         try:
-            return _generate(
+            scenario = _generate(
                 random.Random(seed * 1000 + attempt),
                 seed,
                 label,
@@ -129,6 +143,15 @@ def generate(
                 scenario_id,
                 distractors,
             )
+            extra = random.Random(seed * 1000 + attempt + 500_000)
+            if not aligned:
+                scenario = _unaligned(extra, scenario, cal)
+            if together and scenario.pattern == "operand_equals":
+                last = replace(scenario.actions[-1], chained=True)
+                scenario = replace(scenario, actions=(*scenario.actions[:-1], last))
+            if props:
+                scenario = replace(scenario, props=_props(extra, props, cal))
+            return scenario
         except _Retry:
             continue
     raise ValueError(f"cannot generate {label} {operator} {kind} ({unsolvable}) from seed {seed}")
@@ -269,6 +292,126 @@ def _generate(
         candidate_tray=tray,
         reading_dir=(float(r[0]), float(r[1])),
     )
+
+
+_TURN_DEG = (8.0, 16.0)  # |yaw| off the row of an unaligned block
+_OFF_ROW_M = 0.003  # ± across the row
+_UNALIGNED_GAP_M = (0.007, 0.010)  # a turned block needs more room along the row
+
+
+def _unaligned(rng: random.Random, scenario: Scenario, cal: Calibration) -> Scenario:
+    """The scenario with its left-hand side's blocks (all but ``=``) turned and set off the
+    row, re-spaced along it so that turned neighbours do not touch; ``=`` and the result's
+    slots keep their places relative to the row's end."""
+    r, up, yaw0 = _reading_axes(cal)
+    size = scenario.block_size
+    n_lhs = len(scenario.expression)
+    # The left-hand side's poses, in row order: those standing, and the targets of moves.
+    by_index: dict[int, Pose2D] = {}
+    standing = [b for b in scenario.blocks if b.role == "expression"]
+    targets = {a.block_id: a.target for a in scenario.actions}
+    poses = [b.pose for b in standing] + list(targets.values())
+    order = sorted(range(len(poses)), key=lambda i: float(np.dot(r, (poses[i].x, poses[i].y))))
+    for rank, i in enumerate(order):
+        by_index[rank] = poses[i]
+    if len(by_index) != n_lhs:
+        raise _Retry
+    equals = by_index[n_lhs - 1]
+    moved: dict[Pose2D, Pose2D] = {equals: equals}
+    along = float(np.dot(r, (equals.x, equals.y)))
+    for rank in range(n_lhs - 2, -1, -1):
+        along -= size + rng.uniform(*_UNALIGNED_GAP_M)
+        old = by_index[rank]
+        across = float(np.dot(up, (old.x, old.y))) + rng.uniform(-_OFF_ROW_M, _OFF_ROW_M)
+        p = r * along + up * across
+        turn = math.radians(rng.uniform(*_TURN_DEG)) * rng.choice((-1.0, 1.0))
+        moved[old] = Pose2D(float(p[0]), float(p[1]), yaw0 + turn)
+    work = scenario.work_area
+    start = float(np.dot(r, (work.centre[0], work.centre[1]))) - _half_along(work, r)
+    if along - size / 2 < start:
+        raise _Retry  # the spread-out row no longer fits the work area
+    blocks = tuple(
+        replace(b, pose=moved[b.pose]) if b.role == "expression" else b for b in scenario.blocks
+    )
+    actions = tuple(replace(a, target=moved[a.target]) for a in scenario.actions)
+    unaligned = replace(scenario, blocks=blocks, actions=actions, aligned=False)
+    if unaligned.final_world().overlapping():
+        raise _Retry  # turned neighbours touch
+    return unaligned
+
+
+def _half_along(rect: Rect, r: np.ndarray) -> float:
+    return abs(float(np.dot(np.array(rect.size), np.abs(r)))) / 2
+
+
+def _props(rng: random.Random, n: int, cal: Calibration) -> tuple[Prop, ...]:
+    """``n`` distractors of different kinds where they are seen and stay out of the way: at
+    least :data:`~assistd.sim.props.CLEARANCE_M` from the work area and the tray, off the
+    arm's base, and the cup (taller than a block) never between the camera and them."""
+    if n > len(PROP_KINDS):
+        raise ValueError(f"at most {len(PROP_KINDS)} props (one of each kind), not {n}")
+    regions = cal.workspace.regions
+    keep_clear = [
+        rect_corners(
+            *rect.centre, 0.0, rect.size[0] + 2 * CLEARANCE_M, rect.size[1] + 2 * CLEARANCE_M
+        )
+        for rect in (regions.work_area, regions.candidate_tray)
+    ]
+    keep_clear.append(rect_corners(0.0, 0.0, 0.0, 2 * _ROBOT_BASE_M, 2 * _ROBOT_BASE_M))
+    env = cal.workspace.envelope.bounds_xy()
+    intrinsics = cal.resolve_intrinsics()
+    placed: list[Prop] = []
+    for kind in rng.sample(PROP_KINDS, n):
+        for _ in range(400):
+            prop = Prop(
+                kind,
+                rng.uniform(env.min[0] - 0.03, env.max[0] + 0.03),
+                rng.uniform(env.min[1] - 0.03, env.max[1] + 0.03),
+                rng.uniform(0.0, math.pi),
+                _PROP_COLOURS[kind][rng.randrange(len(_PROP_COLOURS[kind]))],
+            )
+            foot = np.array(prop.footprint())
+            if any(separation(foot, area) is not None for area in keep_clear):
+                continue
+            if any(separation(foot, np.array(p.footprint())) is not None for p in placed):
+                continue
+            if kind == "cup" and _in_front_of(prop, regions.work_area, regions.candidate_tray):
+                continue
+            if not _in_view(cal, intrinsics, foot, prop.height):
+                continue
+            placed.append(prop)
+            break
+        else:
+            raise _Retry
+    return tuple(placed)
+
+
+_ROBOT_BASE_M = 0.10
+"""Half the side of the square around the arm's base (the base frame's origin) kept clear."""
+
+_PROP_COLOURS: dict[str, tuple[tuple[int, int, int], ...]] = {
+    "pen": ((150, 70, 30), (40, 40, 170), (40, 120, 40)),
+    "card": ((225, 225, 225), (200, 160, 90), (120, 200, 230)),
+    "cup": ((60, 60, 190), (230, 230, 230), (150, 110, 40)),
+}
+
+
+def _in_front_of(prop: Prop, *rects: Rect) -> bool:
+    """Whether a tall prop stands nearer the robot (and so the camera) than the far edge of
+    a region beside it: it would hide that region's blocks."""
+    for rect in rects:
+        beside = rect.min[1] - 0.06 <= prop.y <= rect.max[1] + 0.06
+        if beside and prop.x < rect.max[0] + CLEARANCE_M:
+            return True
+    return False
+
+
+def _in_view(cal: Calibration, intrinsics: Intrinsics, foot: np.ndarray, height: float) -> bool:
+    """Whether the footprint, at the table and at ``height``, projects 20 px inside the image."""
+    pts = np.array([(x, y, cal.table_z + z) for x, y in foot for z in (0.0, height)])
+    uv, depth = cal.base_to_pixel(pts, intrinsics)
+    inside = (uv >= 20).all(axis=1) & (uv[:, 0] <= intrinsics.width - 20)
+    return bool((inside & (uv[:, 1] <= intrinsics.height - 20) & (depth > 0)).all())
 
 
 def _tray_poses(

@@ -1,14 +1,17 @@
 """The named scenario suites of the number-block task, and the endless stream of a scene.
 
 ``sim40`` (20 solvable + 20 unsolvable, all four operators, single- and multi-digit and
-negative results, like the paper's evaluation set), ``smoke`` (4 quick ones) and ``demo``
-(the paper's 2+3=5 case study, and one to wait on); :func:`scenario_stream` cycles a suite
-for a scene that goes on. Everything is reproducible from the seeds.
+negative results, like the paper's evaluation set; some with two blocks moved in the last
+interaction, distractors on the table or an expression off its row), ``smoke`` (4 quick
+ones) and ``demo`` (the paper's 2+3=5 case study, and one to wait on);
+:func:`scenario_stream` cycles a suite for a scene that goes on. Everything is reproducible
+from the seeds.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 
@@ -66,6 +69,16 @@ _SIM40_UNSOLVABLE: list[tuple[str, Kind, Unsolvable]] = [
 _PATTERNS: tuple[Pattern, ...] = ("equals", "operand_equals", "operand_gap")
 
 
+def _richer(i: int) -> dict[str, Any]:
+    """The richer-scene features of case ``i`` (alike in both halves): the last operand and
+    ``=`` in one interaction, 1–3 distractors on the table, an expression off its row."""
+    return {
+        "together": i % 6 == 1,  # an operand_equals case (i % 3 == 1)
+        "props": (i // 4) % 3 + 1 if i % 4 == 2 else 0,
+        "aligned": i % 5 != 3,
+    }
+
+
 def _sim40(cal: Calibration) -> list[Scenario]:
     out: list[Scenario] = []
     for i, (op, kind) in enumerate(_SIM40_SOLVABLE):
@@ -79,6 +92,7 @@ def _sim40(cal: Calibration) -> list[Scenario]:
                 pattern=_PATTERNS[i % 3],
                 calibration=cal,
                 scenario_id=sid,
+                **_richer(i),
             )
         )
     for i, (op, kind, mode) in enumerate(_SIM40_UNSOLVABLE):
@@ -93,6 +107,7 @@ def _sim40(cal: Calibration) -> list[Scenario]:
                 unsolvable=mode,
                 calibration=cal,
                 scenario_id=sid,
+                **_richer(i),
             )
         )
     return out

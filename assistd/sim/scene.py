@@ -254,7 +254,8 @@ class SimScene:
         index = len(self._episodes)
         key = (self.seed, index)
         if steps is None:
-            steps = steps_for([(a.block_id, a.target) for a in scenario.actions], self.style, key)
+            moves = [(a.block_id, a.target, a.chained) for a in scenario.actions]
+            steps = steps_for(moves, self.style, key)
         first_index = sum(len(e.actions) for e in self._episodes)
         timeline = plan_human(
             scenario.initial_world(self.seed, typeface=self.block_font),
@@ -386,4 +387,5 @@ def _snapshot(world: World) -> World:
         seed=world.seed,
         blocks={i: replace(b) for i, b in world.blocks.items()},
         block_print=world.block_print,
+        props=world.props,
     )

@@ -1,4 +1,5 @@
-"""The simulated tabletop: a table plane, number blocks, a candidate tray and a work area.
+"""The simulated tabletop: a table plane, number blocks, a candidate tray, a work area and
+still props (:mod:`assistd.sim.props`).
 
 Metric in the robot base frame (x, y on the table, z up; metres, radians). Blocks carry the
 internal ASCII symbols of ``0-9 + - × ÷ =`` (:data:`DISPLAY` maps them to print), a block's
@@ -21,6 +22,7 @@ import numpy.typing as npt
 from assistd.geometry.calibration import Calibration
 from assistd.geometry.calibration_schema import Rect
 from assistd.sim.footprints import rect_corners, separation
+from assistd.sim.props import Prop
 from assistd.sim.typefaces import BlockPrint
 from assistd.symbols import DISPLAY as DISPLAY
 from assistd.symbols import GLYPHS
@@ -139,6 +141,9 @@ class World:
     blocks: dict[int, Block] = field(default_factory=dict)
     block_print: BlockPrint = field(default_factory=BlockPrint)
     """How every block's symbol is printed (see :mod:`assistd.sim.typefaces`)."""
+    props: tuple[Prop, ...] = ()
+    """Still objects on the table that are not blocks (a pen, a card, a cup): drawn by the
+    renderer, untouched by the person and the arm."""
     slips: int = 0
     """Grasps still to slip (a scripted fault): the gripper closes on the block, which slides
     out of it, so the gripper ends closed on nothing and the block stays where it stood."""
