@@ -18,13 +18,17 @@ from assistd.config import load_config
 from assistd.eval.metrics import score
 from assistd.eval.runner import EvalSettings, one_decision_point, run_trial
 from assistd.geometry.calibration import Calibration, load_default
+from assistd.perception.non_blocks import standing_patches, tall_patches
 from assistd.perception.parser import Parser
 from assistd.planning.rules import RulesPlanner
+from assistd.sim.primitives import Box
 from assistd.sim.props import CLEARANCE_M, Prop
+from assistd.sim.render import Renderer
 from assistd.sim.scenario import Scenario
 from assistd.sim.scenario_generator import generate
 from assistd.sim.scenarios import suite
 from assistd.sim.scene import SimScene
+from assistd.sim.world import Pose2D, World
 from assistd.types import ObjectMap, PickAction, PlaceAction
 
 REPO = Path(__file__).resolve().parents[1]
@@ -122,6 +126,12 @@ def test_props_stay_clear_of_where_the_hands_work(sim40: list[Scenario], cal: Ca
         for prop in sc.props:
             for rect in (regions.work_area, regions.candidate_tray):
                 assert _rect_gap(prop, rect.min, rect.max) >= CLEARANCE_M - 1e-9, (sc.id, prop)
+                # and no corner of the region reaches into the prop (a pen across a corner)
+                corners = [
+                    (x, y) for x in (rect.min[0], rect.max[0]) for y in (rect.min[1], rect.max[1])
+                ]
+                gaps = [_distance_to_footprint(prop, x, y) for x, y in corners]
+                assert min(gaps) >= CLEARANCE_M - 1e-9, (sc.id, prop)
 
 
 def _distance_to_footprint(prop: Prop, x: float, y: float) -> float:
@@ -266,3 +276,42 @@ def test_sim_list_says_what_makes_each_scene_richer(sim40: list[Scenario]) -> No
         assert ("off the row" in line) == (not sc.aligned), line
         for prop in sc.props:
             assert f"a {prop.kind}" in line, line
+
+
+def test_a_block_beside_something_tall_stays_a_block_and_a_low_one_is_never_read(
+    cal: Calibration,
+) -> None:
+    """What stands connected to something too tall goes with it, but not a block: one 10 mm
+    from a 120 mm box (a bottle, a sleeve) shares its patch of standing pixels and is still
+    read. (Closer than ~5 mm the depth segmenter does not cut them apart at all, and the block
+    goes with the box: docs/simulator.md.) And a 15 mm tile with a "5" on it, lower than any
+    block, is an object that is never read as a symbol."""
+    world = World.from_calibration(cal)
+    block = world.add_block("7", Pose2D(0.24, -0.15, -math.pi / 2))
+    tall = Box((0.24, -0.15 - 0.015 - 0.010 - 0.02, 0.06), (0.04, 0.04, 0.12), (60, 60, 190))
+    tile_at = np.array(cal.workspace.regions.work_area.centre) + np.array((0.0, 0.12))
+    tile = world.add_block(
+        "5", Pose2D(float(tile_at[0]), float(tile_at[1]), -math.pi / 2), height=0.015
+    )
+    frame = Renderer(cal, seed=3).render(world, [tall], frame_number=1)
+    parser = Parser.from_config(load_config(REPO / "configs" / "sim.toml"), cal)
+    parsed = parser.parse_detailed(frame)
+    patches = tall_patches(parsed.geometry, standing_patches(parsed.geometry, 0.008), 0.08)
+    assert patches is not None
+
+    def found_at(x: float, y: float) -> list[tuple[str | None, float]]:
+        out = []
+        for obj, reading in zip(parsed.objects, parsed.readings, strict=True):
+            bx, by, _ = cal.camera_to_base(np.asarray(obj.centroid_cam, np.float64))
+            if math.hypot(bx - x, by - y) < 0.012:
+                out.append((reading.symbol, float(patches[obj.mask].mean())))
+        return out
+
+    ((symbol, on_tall_patch),) = found_at(block.x, block.y)
+    assert symbol == "7" and on_tall_patch > 0.5  # the tall rule alone would have dropped it
+    assert [s for s, _ in found_at(tile.x, tile.y)] == [None]
+    config = load_config(REPO / "configs" / "sim.toml")
+    lower = config.perception.model_copy(update={"low_object_height_mm": 10.0})
+    parser = Parser.from_config(config.model_copy(update={"perception": lower}), cal)
+    parsed = parser.parse_detailed(frame)
+    assert [s for s, _ in found_at(tile.x, tile.y)] == ["5"]  # what the rule keeps from it

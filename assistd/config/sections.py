@@ -164,7 +164,7 @@ class PerceptionConfig(Section):
     them (a mug's side, cut off its rim)."""
     low_object_height_mm: float = Field(default=20.0, gt=0)
     """Lower than any block (the task's stand 30 mm): a pen, a cable. Touching pieces of such
-    a thing are one object (perception/low_objects.py)."""
+    a thing are one object, never read as a block (perception/non_blocks.py)."""
     device: str = "cpu"
     """Where FastSAM runs: ``cpu``, ``cuda`` or ``cuda:N``."""
     min_height_mm: float = Field(default=8.0, gt=0)

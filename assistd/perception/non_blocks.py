@@ -4,15 +4,16 @@ The segmenter looks for flat tops, one object each. A pen's rounded top has none
 strips flat enough under the frame's depth noise, so a pen comes out as a string of pieces
 (4 to 14 in the simulator, a different number each frame); a mug's rim is taller than the
 gripper takes (``max_object_height_mm``), but its side, cut off the rim, is a handful of
-pieces of block height. Each piece would be an object for the planner, with its own mark,
-and one that verification looks for after the arm moved a block and does not find again in
-the next frame's pieces. So:
+thin pieces. Each piece would be an object for the planner, with its own mark, and one that
+verification looks for after the arm moved a block and does not find again in the next
+frame's pieces. So:
 
-* pieces lower than ``low_object_height_mm`` that stand on one connected patch of the table
-  are one object (:func:`join_low_pieces`): it stays an obstacle for grounding, and it has
-  no symbol to read;
-* what stands connected to something too tall is not an object (:func:`tall_parts`), like
-  the tall thing itself.
+* pieces lower than ``low_object_height_mm`` that touch are one object
+  (:func:`join_low_pieces`): it stays an obstacle for grounding, and is never read as a
+  block (:func:`is_low`);
+* a piece that stands connected to something too tall and is no block's size is part of
+  that thing (:func:`tall_patches`, :func:`block_sized`), and like it no object; a block
+  touching a mug, or a sleeve, stays one.
 
 "Connected" is through pixels standing ``min_height_mm`` above the table plane.
 """
@@ -33,9 +34,13 @@ BoolArray = npt.NDArray[np.bool_]
 I32 = npt.NDArray[np.int32]
 
 TALL_MIN_PX = 40
-"""Tall pixels a patch needs, after an opening that removes the thin lines and specks depth
-noise makes (a 3×3 erosion): a mug's rim at 0.6 m is ~5 px wide and keeps ~3."""
+"""Tall pixels a patch needs, after a 3×3 erosion that removes the thin lines and specks of
+depth noise: a mug's rim at 0.6 m is ~5 px wide and keeps ~3."""
+BLOCK_SIDE_M = (0.020, 0.045)
+"""A block's footprint, seen whole or up to a third hidden: the task's are 30 mm."""
 _ERODE = np.ones((3, 3), np.uint8)
+_TOUCH = np.ones((5, 5), np.uint8)
+"""Pieces this close (2 px) touch: depth noise leaves gaps that narrow along a pen."""
 
 
 def standing_patches(geo: SceneGeometry, min_height_m: float) -> I32:
@@ -45,7 +50,7 @@ def standing_patches(geo: SceneGeometry, min_height_m: float) -> I32:
     return np.asarray(labels, np.int32)
 
 
-def tall_parts(geo: SceneGeometry, patches: I32, max_height_m: float) -> BoolArray | None:
+def tall_patches(geo: SceneGeometry, patches: I32, max_height_m: float) -> BoolArray | None:
     """The patches holding something taller than ``max_height_m`` (None when none does)."""
     tall = geo.height_m > np.float32(max_height_m)
     if np.count_nonzero(tall) < TALL_MIN_PX:
@@ -61,22 +66,39 @@ def tall_parts(geo: SceneGeometry, patches: I32, max_height_m: float) -> BoolArr
     return parts
 
 
+def is_low(obj: MeasuredObject, low_m: float) -> bool:
+    return obj.size_m[2] < low_m
+
+
+def block_sized(obj: MeasuredObject) -> bool:
+    lo, hi = BLOCK_SIDE_M
+    return lo <= min(obj.size_m[:2]) and max(obj.size_m[:2]) <= hi
+
+
 def join_low_pieces(
-    instances: Sequence[Instance],
-    measured: Sequence[MeasuredObject | None],
-    low_m: float,
-    patches: I32,
+    instances: Sequence[Instance], measured: Sequence[MeasuredObject | None], low_m: float
 ) -> list[Instance] | None:
-    """``instances`` with the pieces lower than ``low_m`` that stand on one patch joined
-    (each group takes the place of its first piece), or None when nothing was joined."""
+    """``instances`` with the touching pieces lower than ``low_m`` joined (each group takes
+    the place of its first piece), or None when nothing was joined."""
+    low = [i for i, m in enumerate(measured) if m is not None and is_low(m, low_m)]
+    parent = {i: i for i in low}
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for a, i in enumerate(low):
+        x0, y0, x1, y1 = instances[i].box
+        window = (slice(max(0, y0 - 2), y1 + 2), slice(max(0, x0 - 2), x1 + 2))
+        near = cv2.dilate(instances[i].mask[window].view(np.uint8), _TOUCH).view(np.bool_)
+        for j in low[a + 1 :]:
+            if root(i) != root(j) and np.any(near & instances[j].mask[window]):
+                parent[root(j)] = root(i)
     groups: dict[int, list[int]] = {}
-    for i, piece in enumerate(measured):
-        if piece is None or not piece.size_m[2] < low_m:
-            continue
-        labels = patches[instances[i].mask]
-        labels = labels[labels > 0]
-        if labels.size:
-            groups.setdefault(int(np.bincount(labels).argmax()), []).append(i)
+    for i in low:
+        groups.setdefault(root(i), []).append(i)
     joined = {g[0]: g for g in groups.values() if len(g) > 1}
     if not joined:
         return None

@@ -20,7 +20,13 @@ from assistd.config import Config, PerceptionConfig
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 from assistd.perception.glyph_features import rectify_top
-from assistd.perception.non_blocks import join_low_pieces, standing_patches, tall_parts
+from assistd.perception.non_blocks import (
+    block_sized,
+    is_low,
+    join_low_pieces,
+    standing_patches,
+    tall_patches,
+)
 from assistd.perception.object_map import assign_ids, build_object_map
 from assistd.perception.object_measure import (
     MeasuredObject,
@@ -30,7 +36,7 @@ from assistd.perception.object_measure import (
 )
 from assistd.perception.segmenter import Instance, Segmenter, make_segmenter
 from assistd.perception.side_faces import absorb_slivers
-from assistd.perception.symbols import TAUGHT_DIR, Reading, SymbolReader
+from assistd.perception.symbols import NOT_READ, TAUGHT_DIR, Reading, SymbolReader
 from assistd.perception.table_plane import SceneGeometry, TablePlane, measure_scene
 from assistd.types import Frame, ObjectMap
 
@@ -66,12 +72,12 @@ class Parser:
     """When set, only objects standing inside its envelope are objects (the arm at its
     observation pose, the person's sleeve at the table's edge are not)."""
 
-    def _is_object(self, obj: MeasuredObject, tall: BoolArray | None) -> bool:
+    def _is_object(self, obj: MeasuredObject, tall_area: BoolArray | None) -> bool:
         """Whether a measured piece is an object of the map (see PerceptionConfig)."""
         height_mm = obj.size_m[2] * 1000.0
         if height_mm > self.config.max_object_height_mm:
             return False  # taller than anything the gripper can take: the arm, a forearm
-        if tall is not None and np.count_nonzero(tall[obj.mask]) * 2 > np.count_nonzero(obj.mask):
+        if tall_area is not None and not block_sized(obj) and _mostly(tall_area, obj.mask):
             return False  # part of something too tall: a mug's side
         if self.workspace is None:
             return True
@@ -128,16 +134,19 @@ class Parser:
         if merged is not None:  # a block's side cut off it: measure the block whole
             instances, measured = merged, self._measure(frame, geo, merged)
         c = self.config
-        patches = standing_patches(geo, c.min_height_mm / 1000.0)
-        joined = join_low_pieces(instances, measured, c.low_object_height_mm / 1000.0, patches)
+        low_m = c.low_object_height_mm / 1000.0
+        joined = join_low_pieces(instances, measured, low_m)
         if joined is not None:  # a pen in pieces: measure it whole
             instances, measured = joined, self._measure(frame, geo, joined)
-        tall = tall_parts(geo, patches, c.max_object_height_mm / 1000.0)
-        objects = [obj for obj in measured if obj is not None and self._is_object(obj, tall)]
+        patches = standing_patches(geo, c.min_height_mm / 1000.0)
+        tall_area = tall_patches(geo, patches, c.max_object_height_mm / 1000.0)
+        objects = [obj for obj in measured if obj is not None and self._is_object(obj, tall_area)]
         timings["measure_ms"] = _ms(mark)
 
         mark = time.perf_counter()
-        readings = [self.read_symbol(frame, obj) for obj in objects]
+        readings = [
+            NOT_READ if is_low(obj, low_m) else self.read_symbol(frame, obj) for obj in objects
+        ]
         timings["symbols_ms"] = _ms(mark)
 
         symbols = [r.symbol for r in readings]
@@ -177,6 +186,10 @@ class Parser:
     def read_symbol(self, frame: Frame, obj: MeasuredObject) -> Reading:
         crop = rectify_top(frame.color, obj.top_corners_px)
         return self.reader.read(crop, visible=obj.top_fill)
+
+
+def _mostly(where: BoolArray, mask: BoolArray) -> bool:
+    return bool(np.count_nonzero(where[mask]) * 2 > np.count_nonzero(mask))
 
 
 def symbol_templates_dir(config: Config) -> Path | None:

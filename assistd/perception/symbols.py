@@ -84,6 +84,8 @@ class Reading:
 
 
 _BLANK = Reading(None, 0.0, "", 0.0, "", 0.0, 0)
+NOT_READ = Reading(None, 0.0, "", 0.0, "", 0.0, 0, source="none")
+"""What the parser gives an object it does not read (one lower than any block)."""
 
 
 # --- the network ----------------------------------------------------------------------------

@@ -41,8 +41,8 @@ class _Planner:
         self.index = first_index
         self.rest = style.rest_point()
         self.table_z = world.table_z
-        self.hand: FloatArray | None = None
-        """Where the last move left the hand when the next one is chained to it."""
+        self.hand: tuple[FloatArray, float] | None = None
+        """Where the last move left the hand, and its yaw, when the next one is chained."""
 
     def duration(self, a: FloatArray, b: FloatArray, speed: float) -> float:
         d = float(np.linalg.norm(b - a))
@@ -92,7 +92,7 @@ class _Planner:
         if start is None:
             key(t, self.rest, 0.3, yaw0, "absent")
         else:
-            key(t, start, 1.0, yaw0, "retreat")
+            key(t, start[0], 1.0, start[1], "retreat")
         above_pick = pick_g + lift
         if step.hesitate_s > 0 and step.hesitate_at == "reach":
             # Stop over the table short of the block: a person making up their mind.
@@ -116,7 +116,7 @@ class _Planner:
         release_t = go(place_g, 0.0, placed.yaw, "place", st.fine_speed_m_s)
         wait(self.jitter(st.release_s), 1.0, placed.yaw, "release")
         end_t = go(place_g + lift, 1.0, placed.yaw, "retreat", st.fine_speed_m_s)
-        self.hand = place_g + lift if stay else None
+        self.hand = (place_g + lift, placed.yaw) if stay else None
         if not stay:
             end_t = go(self.rest, 0.3, placed.yaw, "retreat", st.reach_speed_m_s)
 

@@ -125,9 +125,12 @@ def generate(
     ``distractors`` bounds the tray's extra blocks. ``together`` makes the last operand and
     ``=`` one interaction (pattern ``operand_equals`` only); ``props`` puts that many things
     that are not blocks on the table; ``aligned=False`` turns the expression's blocks and
-    sets them off the row. These draw from their own random streams, so a scenario without
-    them is laid out exactly as before they existed.
+    sets them off the row. These draw from a random stream of their own, so a scenario
+    without them is laid out exactly as before they existed; a layout they cannot be fitted
+    to is drawn again from the next attempt's seed, like any layout that does not fit.
     """
+    if together and pattern != "operand_equals":
+        raise ValueError(f"together needs pattern operand_equals (got {pattern})")
     cal = calibration or load_default()
     for attempt in range(50):
         try:
@@ -146,7 +149,9 @@ def generate(
             extra = random.Random(seed * 1000 + attempt + 500_000)
             if not aligned:
                 scenario = _unaligned(extra, scenario, cal)
-            if together and scenario.pattern == "operand_equals":
+            if together:
+                if scenario.pattern != "operand_equals":
+                    raise _Retry  # a two-digit last operand is not carried with "="
                 last = replace(scenario.actions[-1], chained=True)
                 scenario = replace(scenario, actions=(*scenario.actions[:-1], last))
             if props:
@@ -328,8 +333,9 @@ def _unaligned(rng: random.Random, scenario: Scenario, cal: Calibration) -> Scen
         moved[old] = Pose2D(float(p[0]), float(p[1]), yaw0 + turn)
     work = scenario.work_area
     start = float(np.dot(r, (work.centre[0], work.centre[1]))) - _half_along(work, r)
-    if along - size / 2 < start:
-        raise _Retry  # the spread-out row no longer fits the work area
+    turned = math.radians(_TURN_DEG[1])
+    if along - size / 2 * (math.cos(turned) + math.sin(turned)) < start:
+        raise _Retry  # the spread-out row, a turned block at its start, no longer fits
     blocks = tuple(
         replace(b, pose=moved[b.pose]) if b.role == "expression" else b for b in scenario.blocks
     )
