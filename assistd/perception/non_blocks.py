@@ -108,10 +108,7 @@ def join_low_pieces(
         if k in absorbed:
             continue
         if k in joined:
-            mask = instance.mask.copy()
-            for i in joined[k][1:]:
-                mask |= instances[i].mask
             score = float(np.mean([instances[i].score for i in joined[k]]))
-            instance = Instance.of(mask, round(score, 3))
+            instance = instance.with_parts([instances[i] for i in joined[k][1:]], round(score, 3))
         out.append(instance)
     return out

@@ -8,6 +8,7 @@ backend's heavy dependencies only when it is chosen.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
@@ -33,6 +34,13 @@ class Instance:
     def of(cls, mask: Mask, score: float) -> Instance:
         """An instance with its box measured from the mask."""
         return cls(mask, score, mask_box(mask))
+
+    def with_parts(self, parts: Sequence[Instance], score: float | None = None) -> Instance:
+        """This instance grown by the masks of ``parts`` (its own score unless given)."""
+        mask = self.mask.copy()
+        for part in parts:
+            mask |= part.mask
+        return Instance.of(mask, self.score if score is None else score)
 
     @property
     def area(self) -> int:

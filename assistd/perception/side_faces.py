@@ -114,9 +114,6 @@ def absorb_slivers(
         if j in parent:
             continue
         if j in parts:
-            mask = instance.mask.copy()
-            for i in parts[j]:
-                mask |= instances[i].mask
-            instance = Instance.of(mask, instance.score)
+            instance = instance.with_parts([instances[i] for i in parts[j]])
         merged.append(instance)
     return merged
