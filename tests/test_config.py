@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -180,3 +182,29 @@ def test_unreadable_or_empty_key_file(tmp_path: Path) -> None:
     path = write(tmp_path, "[planner]\napi_key_file = 'empty.key'\n")
     with pytest.raises(ConfigError, match="is empty"):
         resolve_api_key(load_config(path).planner)
+
+
+def test_the_marker_dictionaries_are_opencvs_own() -> None:
+    """The config names the ArUco dictionaries so that reading it needs no OpenCV; the list
+    is checked against cv2.aruco itself."""
+    import cv2
+
+    from assistd.config.handeye import ARUCO_DICTIONARIES
+
+    assert set(ARUCO_DICTIONARIES) == {n for n in dir(cv2.aruco) if n.startswith("DICT_")}
+
+
+@pytest.mark.parametrize("argv", [["version"], ["check-config", "configs/sim.toml"]])
+def test_commands_that_read_no_images_import_no_opencv(argv: list[str]) -> None:
+    code = (
+        "import sys\n"
+        "from assistd.cli import main\n"
+        f"sys.argv = ['assistd', *{argv!r}]\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+        "heavy = sorted(m for m in ('cv2', 'torch', 'pyrealsense2') if m in sys.modules)\n"
+        "print('HEAVY', heavy)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
+    )
+    assert "HEAVY []" in out.stdout, out.stdout + out.stderr

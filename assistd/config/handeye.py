@@ -8,6 +8,16 @@ from pydantic import Field, model_validator
 
 from assistd.config.paths import ConfigPath, Section
 
+_TAG_FAMILIES = ("APRILTAG_16h5", "APRILTAG_25h9", "APRILTAG_36h10", "APRILTAG_36h11")
+ARUCO_DICTIONARIES = frozenset(
+    [f"DICT_{n}X{n}_{k}" for n in (4, 5, 6, 7) for k in (50, 100, 250, 1000)]
+    + ["DICT_ARUCO_ORIGINAL"]
+    + [f"DICT_{name}" for name in (*_TAG_FAMILIES, "ARUCO_MIP_36h12")]
+    + [f"DICT_{name.upper()}" for name in (*_TAG_FAMILIES, "ARUCO_MIP_36h12")]
+)
+"""OpenCV's ArUco dictionary names (``cv2.aruco.DICT_*``; a test checks them against it):
+named here so that reading a config does not import OpenCV."""
+
 
 class MarkerConfig(Section):
     """The ArUco marker fixed to the gripper for ``assistd calibrate``."""
@@ -28,9 +38,7 @@ class MarkerConfig(Section):
 
     @model_validator(mode="after")
     def _known_dictionary(self) -> MarkerConfig:
-        import cv2
-
-        if not self.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, self.dictionary):
+        if self.dictionary not in ARUCO_DICTIONARIES:
             raise ValueError(
                 f"dictionary {self.dictionary!r} is not an OpenCV ArUco dictionary "
                 "(e.g. DICT_4X4_50, DICT_5X5_100, DICT_APRILTAG_36h11)"
