@@ -201,3 +201,43 @@ async def test_an_answer_recorded_before_waits_had_a_code_replays_with_the_code_
         assert again.plan is not None, again.rejection_reason
         (wait,) = again.plan.actions
         assert (wait.type, getattr(wait, "code", None)) == ("wait", code)
+
+
+async def test_a_backoff_that_overslept_the_deadline_replays_as_it_ran(tmp_path: Path) -> None:
+    """On a loaded machine a backoff can sleep past the deadline; the client then gives up
+    before its next call. The replay's clock sleeps exactly, so it must be told (the record's
+    ``deadline_passed_after``) or it would make a call the recording does not have. The
+    model is mocked (httpx.MockTransport): every call times out after 0.3 s of a manual clock,
+    and every sleep overshoots by 0.3 s."""
+    import httpx
+
+    clock = VirtualClock()
+
+    def time_out(request: httpx.Request) -> httpx.Response:
+        clock.now += 0.3
+        raise httpx.ReadTimeout("no answer", request=request)
+
+    async def oversleep(seconds: float) -> None:
+        clock.now += seconds + 0.3
+
+    config = PlannerConfig(
+        kind="openai", base_url="http://model.invalid/v1", read_timeout_s=0.3,
+        deadline_s=1.0, retry_backoff_s=0.02, retry_backoff_max_s=0.05, max_retries=6,
+    )  # fmt: skip
+    planner = VlmPlanner(
+        config, SecretStr(API_KEY), transport=httpx.MockTransport(time_out),
+        sleep=oversleep, clock=clock,
+    )  # fmt: skip
+    request = make_request()
+    try:
+        original = await planner.plan(request)
+    finally:
+        await planner.aclose()
+    assert "the decision deadline passed" in (original.rejection_reason or ""), original
+    assert len(original.calls) == 2
+    event_dir = write_event_dir(
+        tmp_path / "events" / request.event_id, request.event, request.payload
+    )
+    write_plan_records(event_dir, original)
+    again = await ReplayPlanner.from_event_dir(event_dir).plan(request)
+    same_decision(original, again)

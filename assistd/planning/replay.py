@@ -45,16 +45,22 @@ RecordLookup = Callable[[str, int], "dict[str, Any] | None"]
 
 
 class VirtualClock:
-    """A monotonic clock that only moves when told to: replays take no real time."""
+    """A monotonic clock that only moves when told to: replays take no real time.
+
+    ``wake_at``, when set, is the earliest time the next sleep ends: a recorded backoff that
+    overslept past the deadline (a loaded machine) ends past it in the replay too."""
 
     def __init__(self) -> None:
         self.now = 0.0
+        self.wake_at: float | None = None
 
     def __call__(self) -> float:
         return self.now
 
     async def sleep(self, seconds: float) -> None:
         self.now += max(0.0, seconds)
+        if self.wake_at is not None:
+            self.now, self.wake_at = max(self.now, self.wake_at), None
 
 
 class _Playback:
@@ -83,6 +89,8 @@ class _Playback:
         if isinstance(remaining, int | float):
             self._clock.now = max(self._clock.now, self._deadline_s - float(remaining))
         self._clock.now += float(exchange.get("latency_s") or 0.0)
+        if exchange.get("deadline_passed_after"):
+            self._clock.wake_at = self._deadline_s
         error = str(exchange.get("error") or "")
         status = exchange.get("status")
         if status is None:

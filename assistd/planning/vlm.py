@@ -241,6 +241,8 @@ class ChatClient:
         for attempt in range(attempts):
             remaining = deadline - self._clock()
             if remaining <= 0:
+                if outcome.exchanges:  # the backoff after it ran out the deadline (a replay
+                    outcome.exchanges[-1]["deadline_passed_after"] = True  # cannot tell)
                 outcome.failure = self._give_up(outcome, "the decision deadline passed")
                 return outcome
             record, exchange, reply, retryable = await self._attempt(
