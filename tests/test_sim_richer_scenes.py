@@ -18,7 +18,7 @@ from assistd.config import load_config
 from assistd.eval.metrics import score
 from assistd.eval.runner import EvalSettings, one_decision_point, run_trial
 from assistd.geometry.calibration import Calibration, load_default
-from assistd.perception.non_blocks import standing_patches, tall_patches
+from assistd.perception.non_blocks import tall_patches
 from assistd.perception.parser import Parser
 from assistd.planning.rules import RulesPlanner
 from assistd.sim.primitives import Box
@@ -296,7 +296,7 @@ def test_a_block_beside_something_tall_stays_a_block_and_a_low_one_is_never_read
     frame = Renderer(cal, seed=3).render(world, [tall], frame_number=1)
     parser = Parser.from_config(load_config(REPO / "configs" / "sim.toml"), cal)
     parsed = parser.parse_detailed(frame)
-    patches = tall_patches(parsed.geometry, standing_patches(parsed.geometry, 0.008), 0.08)
+    patches = tall_patches(parsed.geometry, 0.008, 0.08)
     assert patches is not None
 
     def found_at(x: float, y: float) -> list[tuple[str | None, float]]:

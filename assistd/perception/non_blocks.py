@@ -31,7 +31,6 @@ from assistd.perception.segmenter import Instance
 from assistd.perception.table_plane import SceneGeometry
 
 BoolArray = npt.NDArray[np.bool_]
-I32 = npt.NDArray[np.int32]
 
 TALL_MIN_PX = 40
 """Tall pixels a patch needs, after a 3×3 erosion that removes the thin lines and specks of
@@ -43,22 +42,18 @@ _TOUCH = np.ones((5, 5), np.uint8)
 """Pieces this close (2 px) touch: depth noise leaves gaps that narrow along a pen."""
 
 
-def standing_patches(geo: SceneGeometry, min_height_m: float) -> I32:
-    """Labels (0: table) of the connected patches standing ``min_height_m`` above the plane."""
-    standing = (geo.height_m > np.float32(min_height_m)).view(np.uint8)
-    _, labels = cv2.connectedComponents(standing, connectivity=8, ltype=cv2.CV_32S)
-    return np.asarray(labels, np.int32)
-
-
-def tall_patches(geo: SceneGeometry, patches: I32, max_height_m: float) -> BoolArray | None:
-    """The patches holding something taller than ``max_height_m`` (None when none does)."""
+def tall_patches(geo: SceneGeometry, min_height_m: float, max_height_m: float) -> BoolArray | None:
+    """The patches standing ``min_height_m`` above the plane that hold something taller than
+    ``max_height_m`` (None when none does; the patches are only labelled when one might)."""
     tall = geo.height_m > np.float32(max_height_m)
     if np.count_nonzero(tall) < TALL_MIN_PX:
         return None
     tall = cv2.erode(tall.view(np.uint8), _ERODE).view(np.bool_)
     if np.count_nonzero(tall) < TALL_MIN_PX:
         return None
-    hit = np.bincount(patches[tall], minlength=int(patches.max()) + 1) >= TALL_MIN_PX
+    standing = (geo.height_m > np.float32(min_height_m)).view(np.uint8)
+    count, patches = cv2.connectedComponents(standing, connectivity=8, ltype=cv2.CV_32S)
+    hit = np.bincount(np.asarray(patches)[tall], minlength=count) >= TALL_MIN_PX
     hit[0] = False
     if not hit.any():
         return None

@@ -24,7 +24,6 @@ from assistd.perception.non_blocks import (
     block_sized,
     is_low,
     join_low_pieces,
-    standing_patches,
     tall_patches,
 )
 from assistd.perception.object_map import assign_ids, build_object_map
@@ -138,8 +137,7 @@ class Parser:
         joined = join_low_pieces(instances, measured, low_m)
         if joined is not None:  # a pen in pieces: measure it whole
             instances, measured = joined, self._measure(frame, geo, joined)
-        patches = standing_patches(geo, c.min_height_mm / 1000.0)
-        tall_area = tall_patches(geo, patches, c.max_object_height_mm / 1000.0)
+        tall_area = tall_patches(geo, c.min_height_mm / 1000.0, c.max_object_height_mm / 1000.0)
         objects = [obj for obj in measured if obj is not None and self._is_object(obj, tall_area)]
         timings["measure_ms"] = _ms(mark)
 

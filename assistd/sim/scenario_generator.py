@@ -232,8 +232,7 @@ def _generate(
     offsets = np.concatenate(([0.0], np.cumsum(np.array(gaps) + size)))
     length = float(offsets[-1]) + size
     wc = np.array(work.centre)
-    half_along = abs(float(np.dot(np.array(work.size), np.abs(r)))) / 2
-    half_across = abs(float(np.dot(np.array(work.size), np.abs(up)))) / 2
+    half_along, half_across = _half_along(work, r), _half_along(work, up)
     slack = 2 * half_along - 0.01 - length
     if slack < 0:
         raise _Retry
@@ -347,6 +346,7 @@ def _unaligned(rng: random.Random, scenario: Scenario, cal: Calibration) -> Scen
 
 
 def _half_along(rect: Rect, r: np.ndarray) -> float:
+    """Half the extent of an axis-aligned ``rect`` along the table axis ``r``."""
     return abs(float(np.dot(np.array(rect.size), np.abs(r)))) / 2
 
 
