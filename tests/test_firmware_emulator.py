@@ -23,10 +23,18 @@ import numpy as np
 import pytest
 import serial
 
-from assistd.geometry.kinematics import dh_frames, dh_frames_many
-from assistd.sim.firmware import (
+from assistd.geometry.kinematics import (
     JOINT_MAX_DEG,
     JOINT_MIN_DEG,
+    dh_frames,
+    dh_frames_many,
+    forward_kinematics,
+    inverse_kinematics,
+    joint_origins,
+    matrix_to_pose,
+    pose_to_matrix,
+)
+from assistd.sim.firmware import (
     ArmSnapshot,
     Cmd,
     EmulatorConfig,
@@ -36,11 +44,6 @@ from assistd.sim.firmware import (
     Pose,
     Silence,
     encode_frame,
-    forward_kinematics,
-    inverse_kinematics,
-    joint_origins,
-    matrix_to_pose,
-    pose_to_matrix,
 )
 
 # pymycobot's package __init__ imports myagvpro, which calls the deprecated

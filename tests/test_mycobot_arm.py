@@ -45,6 +45,12 @@ from assistd.execution.motion_plan import MotionConfig
 from assistd.execution.primitives import GraspFailed, Primitives
 from assistd.execution.safety_limits import SafetyLimits, SafetyViolation
 from assistd.geometry.calibration import DEFAULT_DIR, load_default
+from assistd.geometry.kinematics import (
+    forward_kinematics,
+    joint_origins,
+    matrix_to_pose,
+    pose_to_matrix,
+)
 from assistd.sim.firmware import (
     Cmd,
     EmulatorConfig,
@@ -52,10 +58,6 @@ from assistd.sim.firmware import (
     MyCobot280Emulator,
     ReceivedFrame,
     Silence,
-    forward_kinematics,
-    joint_origins,
-    matrix_to_pose,
-    pose_to_matrix,
 )
 from assistd.sim.world import Pose2D, World
 

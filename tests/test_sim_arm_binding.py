@@ -20,10 +20,11 @@ from assistd.execution.motion_plan import MotionConfig
 from assistd.execution.primitives import Primitives
 from assistd.execution.safety_limits import SafetyLimits
 from assistd.geometry.calibration import load_default
+from assistd.geometry.kinematics import joint_origins
 from assistd.sim import arm_binding
 from assistd.sim.arm_binding import arm_primitives, bind_arm, open_scene_arm
 from assistd.sim.clock import RateClock, SceneClock
-from assistd.sim.firmware import EmulatorConfig, MyCobot280Emulator, joint_origins
+from assistd.sim.firmware import EmulatorConfig, MyCobot280Emulator
 from assistd.sim.human import Pause
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene

@@ -31,7 +31,12 @@ import numpy as np
 import numpy.typing as npt
 
 from assistd.errors import ArmError
-from assistd.geometry.kinematics import euler_xyz_matrix, rotation_between_deg
+from assistd.geometry.kinematics import (
+    euler_xyz_matrix,
+    matrix_to_pose,
+    pose_to_matrix,
+    rotation_between_deg,
+)
 
 Matrix = npt.NDArray[np.float64]
 Angles = tuple[float, float, float, float, float, float]
@@ -117,22 +122,10 @@ class Pose:
     @classmethod
     def from_matrix(cls, t: Matrix) -> Pose:
         """Inverse of :meth:`matrix`; at gimbal lock (ry = ±90°) rz is set to 0."""
-        r = t[:3, :3]
-        ry = math.atan2(-r[2, 0], math.hypot(r[0, 0], r[1, 0]))
-        if math.cos(ry) > 1e-9:
-            rx = math.atan2(r[2, 1], r[2, 2])
-            rz = math.atan2(r[1, 0], r[0, 0])
-        else:
-            rz = 0.0
-            rx = math.atan2(r[0, 1] if ry > 0 else -r[0, 1], r[1, 1])
-        x, y, z = (float(v) for v in t[:3, 3])
-        return cls(x, y, z, math.degrees(rx), math.degrees(ry), math.degrees(rz))
+        return cls(*matrix_to_pose(t))
 
     def matrix(self) -> Matrix:
-        t = np.eye(4)
-        t[:3, :3] = euler_xyz_matrix(self.rx, self.ry, self.rz)
-        t[:3, 3] = (self.x, self.y, self.z)
-        return t
+        return pose_to_matrix(self.as_list())
 
     def as_list(self) -> list[float]:
         return [self.x, self.y, self.z, self.rx, self.ry, self.rz]

@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 from assistd.arms.mycobot import MyCobotArm, MyCobotSettings
 from assistd.config import ArmConfig
@@ -32,26 +32,30 @@ from assistd.sim.firmware import (
 from assistd.sim.firmware import Pose as FirmwarePose
 from assistd.sim.world import World
 
+if TYPE_CHECKING:
+    from typing_extensions import Unpack  # typing's from Python 3.11
+
+
+class SimArmOptions(TypedDict, total=False):
+    """The :class:`MyCobotArm` keywords a :class:`SimArm` passes on as given (its port and jaw
+    width are the emulator's); their defaults are ``MyCobotArm``'s."""
+
+    motion_timeout_s: float
+    reply_timeout_s: float
+    settings: MyCobotSettings | None
+
 
 class SimArm(MyCobotArm):
     """A :class:`MyCobotArm` that owns the emulator behind its port."""
 
     def __init__(
-        self,
-        emulator: MyCobot280Emulator,
-        baud: int = 1_000_000,
-        *,
-        motion_timeout_s: float = 15.0,
-        reply_timeout_s: float = 0.5,
-        settings: MyCobotSettings | None = None,
+        self, emulator: MyCobot280Emulator, baud: int = 1_000_000, **options: Unpack[SimArmOptions]
     ) -> None:
         super().__init__(
             emulator.port,
             baud,
-            motion_timeout_s=motion_timeout_s,
-            reply_timeout_s=reply_timeout_s,
-            settings=settings,
             gripper_max_width_mm=emulator.config.gripper_max_width_mm,
+            **options,
         )
         self.emulator = emulator
 

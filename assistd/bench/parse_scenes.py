@@ -12,8 +12,9 @@ instance masks can be scored by IoU; block top centres are compared in the robot
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -60,6 +61,11 @@ def _reading(world: World) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.floa
     return right, up, math.atan2(right[1], right[0])
 
 
+def _attempts(world: World, count: int, most: int) -> Iterator[int]:
+    """``range(most)``, cut short once ``world`` holds ``count`` blocks (checked before each)."""
+    return itertools.takewhile(lambda _: len(world) < count, range(most))
+
+
 def _try_add(world: World, symbol: str, pose: Pose2D) -> bool:
     """Add a block unless it would interpenetrate another (then leave the world as it was)."""
     block = world.add_block(symbol, pose)
@@ -97,9 +103,7 @@ def touching_row(
 def rotated_blocks(calibration: Calibration, rng: np.random.Generator, count: int = 9) -> World:
     """Blocks at any yaw, spread over the work area and the tray, a few millimetres apart."""
     world = World.from_calibration(calibration)
-    for _ in range(400):
-        if len(world) >= count:
-            break
+    for _ in _attempts(world, count, 400):
         pose = Pose2D(
             float(rng.uniform(0.095, 0.26)),
             float(rng.uniform(-0.15, 0.15)),
@@ -114,16 +118,12 @@ def rotated_blocks(calibration: Calibration, rng: np.random.Generator, count: in
 def clutter(calibration: Calibration, rng: np.random.Generator, count: int = 14) -> World:
     """12+ blocks in small touching clusters (pairs and triples sharing a yaw) and singles."""
     world = World.from_calibration(calibration)
-    for _ in range(600):
-        if len(world) >= count:
-            break
+    for _ in _attempts(world, count, 600):
         x, y = float(rng.uniform(0.09, 0.265)), float(rng.uniform(-0.16, 0.16))
         yaw = float(rng.uniform(-math.pi, math.pi))
         c, s = math.cos(yaw), math.sin(yaw)
         step = 0.030 + float(rng.uniform(0.0, 0.003))
-        for k in range(int(rng.integers(1, 4))):
-            if len(world) >= count:
-                break
+        for k in _attempts(world, count, int(rng.integers(1, 4))):
             pose = Pose2D(x + k * step * c, y + k * step * s, yaw + math.radians(rng.normal(0, 2)))
             _try_add(world, str(rng.choice(SYMBOLS)), pose)
     return world

@@ -30,7 +30,7 @@ import asyncio
 import collections
 import enum
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 from assistd.channels import Channel
 from assistd.config import MonitorConfig
@@ -82,15 +82,12 @@ class _Pending:
     """Frames of the stable period so far, kept or not (capped at post_buffer_frames)."""
 
 
+_ACTIVITY_FIELDS = {f.name for f in fields(ActivityParams)} & MonitorConfig.model_fields.keys()
+"""The activity settings ``[monitor]`` sets; the others (``change_gray``) keep their defaults."""
+
+
 def activity_params(config: MonitorConfig) -> ActivityParams:
-    return ActivityParams(
-        flow=config.flow,
-        flow_width=config.flow_width,
-        flow_min_px=config.flow_min_px,
-        intrusion_mm=config.intrusion_mm,
-        change_mm=config.change_mm,
-        min_change_px=config.min_change_px,
-    )
+    return ActivityParams(**config.model_dump(include=_ACTIVITY_FIELDS))
 
 
 class EventMonitor:

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, TypedDict
 
 from assistd.arms.base import Angles, Arm, Grip, Pose
 from assistd.config import SafetyConfig
@@ -31,6 +32,9 @@ from assistd.execution.motion_plan import (
 from assistd.execution.safety_limits import SafetyLimits
 from assistd.logs import get_logger
 
+if TYPE_CHECKING:
+    from typing_extensions import Unpack  # typing's from Python 3.11
+
 log = get_logger("assistd.primitives")
 
 
@@ -40,6 +44,27 @@ class GraspFailed(ArmError):
 
 async def _always_clear() -> bool:
     return True
+
+
+PlanAt = Callable[[Spot, MotionConfig, float | None], list[Step]]
+""":func:`~assistd.execution.motion_plan.plan_pick` or ``plan_place``."""
+
+
+class SpotOptions(TypedDict, total=False):
+    """The keyword options of :meth:`Primitives.plan_pick` and :meth:`Primitives.plan_place`."""
+
+    yaw_deg: float | None
+    """The downward gripper's yaw (rz); None: the motion settings' ``gripper_yaw_deg``."""
+    opening_mm: float | None
+    """How far the jaws open (before a pick, to release a place); None opens fully."""
+
+
+class PrimitiveOptions(SpotOptions, total=False):
+    """The keyword options of :meth:`Primitives.pick` and :meth:`Primitives.place`."""
+
+    is_clear: IsClear | None
+    """Watched during every step: while it says False the arm stops and waits (see
+    :class:`ClearanceGuard`); None, or ``pause_on_people`` off: never."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,23 +129,22 @@ class Primitives:
             pause_on_people=safety.pause_on_human_motion,
         )
 
-    def plan_pick(
-        self,
-        x_mm: float,
-        y_mm: float,
-        yaw_deg: float | None = None,
-        opening_mm: float | None = None,
-    ) -> list[Step]:
-        return self._checked(plan_pick(self._spot(x_mm, y_mm, yaw_deg), self.motion, opening_mm))
+    def plan_pick(self, x_mm: float, y_mm: float, **spot: Unpack[SpotOptions]) -> list[Step]:
+        return self._plan(plan_pick, x_mm, y_mm, **spot)
 
-    def plan_place(
+    def plan_place(self, x_mm: float, y_mm: float, **spot: Unpack[SpotOptions]) -> list[Step]:
+        return self._plan(plan_place, x_mm, y_mm, **spot)
+
+    def _plan(
         self,
+        plan: PlanAt,
         x_mm: float,
         y_mm: float,
+        *,
         yaw_deg: float | None = None,
         opening_mm: float | None = None,
     ) -> list[Step]:
-        return self._checked(plan_place(self._spot(x_mm, y_mm, yaw_deg), self.motion, opening_mm))
+        return self._checked(plan(self._spot(x_mm, y_mm, yaw_deg), self.motion, opening_mm))
 
     def _spot(self, x_mm: float, y_mm: float, yaw_deg: float | None) -> Spot:
         yaw = self.motion.gripper_yaw_deg if yaw_deg is None else yaw_deg
@@ -132,31 +156,29 @@ class Primitives:
         return steps
 
     async def pick(
-        self,
-        x_mm: float,
-        y_mm: float,
-        *,
-        yaw_deg: float | None = None,
-        opening_mm: float | None = None,
-        is_clear: IsClear | None = None,
+        self, x_mm: float, y_mm: float, **options: Unpack[PrimitiveOptions]
     ) -> PrimitiveResult:
         """Pick the object at (x, y); :class:`GraspFailed` if the gripper closed on nothing."""
-        # SafetyViolation before anything moves.
-        steps = self.plan_pick(x_mm, y_mm, yaw_deg, opening_mm)
-        return await self._execute("pick", (x_mm, y_mm), steps, is_clear)
+        return await self._primitive("pick", plan_pick, x_mm, y_mm, **options)
 
     async def place(
+        self, x_mm: float, y_mm: float, **options: Unpack[PrimitiveOptions]
+    ) -> PrimitiveResult:
+        """Put what the gripper holds down at (x, y) and retreat to the observation pose."""
+        return await self._primitive("place", plan_place, x_mm, y_mm, **options)
+
+    async def _primitive(
         self,
+        name: str,
+        plan: PlanAt,
         x_mm: float,
         y_mm: float,
         *,
-        yaw_deg: float | None = None,
-        opening_mm: float | None = None,
         is_clear: IsClear | None = None,
+        **spot: Unpack[SpotOptions],
     ) -> PrimitiveResult:
-        """Put what the gripper holds down at (x, y) and retreat to the observation pose."""
-        steps = self.plan_place(x_mm, y_mm, yaw_deg, opening_mm)
-        return await self._execute("place", (x_mm, y_mm), steps, is_clear)
+        steps = self._plan(plan, x_mm, y_mm, **spot)  # SafetyViolation before anything moves
+        return await self._execute(name, (x_mm, y_mm), steps, is_clear)
 
     async def run(
         self,

@@ -22,17 +22,15 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
 from assistd.config import PerceptionConfig
+from assistd.perception.arrays import BoolArray
 from assistd.perception.foreground import foreground
 from assistd.perception.instances import split_instances
 from assistd.perception.segmenter import Instance, mask_box, min_area_px
 from assistd.perception.surfaces import depth_jumps, steep_surfaces
 from assistd.perception.table_plane import SceneGeometry, TablePlane, measure_scene
 from assistd.types import Frame
-
-BoolArray = npt.NDArray[np.bool_]
 
 _WINDOW_PAD = 14
 """Margin around each group of foreground: the widest neighbourhood used on it (the 25×25

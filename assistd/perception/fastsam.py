@@ -27,12 +27,11 @@ import numpy.typing as npt
 from assistd.config import PerceptionConfig
 from assistd.errors import ConfigError
 from assistd.logs import get_logger
+from assistd.perception.arrays import BoolArray
 from assistd.perception.foreground import foreground
 from assistd.perception.segmenter import Instance, mask_box, min_area_px
 from assistd.perception.table_plane import SceneGeometry, TablePlane, measure_scene
 from assistd.types import Frame
-
-BoolArray = npt.NDArray[np.bool_]
 
 _log = get_logger("assistd.perception.fastsam")
 

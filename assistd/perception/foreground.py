@@ -16,11 +16,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from assistd.perception.arrays import U8, BoolArray
 from assistd.perception.table_plane import SceneGeometry
 from assistd.types import Frame
-
-U8 = npt.NDArray[np.uint8]
-BoolArray = npt.NDArray[np.bool_]
 
 TABLE_BAND_M = 0.003
 """Measured pixels this close to the plane are the table's colour samples."""

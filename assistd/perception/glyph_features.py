@@ -18,9 +18,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-U8 = npt.NDArray[np.uint8]
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
+from assistd.perception.arrays import F32, F64, U8
 
 CROP_PX = 40
 """Rectified top face size; the glyph is 16–28 px tall in it."""

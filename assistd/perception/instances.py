@@ -21,15 +21,9 @@ from typing import cast
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
+from assistd.perception.arrays import F32, I32, U8, U16, BoolArray
 from assistd.perception.top_faces import flat_tops
-
-U8 = npt.NDArray[np.uint8]
-U16 = npt.NDArray[np.uint16]
-I32 = npt.NDArray[np.int32]
-F32 = npt.NDArray[np.float32]
-BoolArray = npt.NDArray[np.bool_]
 
 MARKER_FRACTION = 0.62
 """Marker = deeper than 62 % of the piece's distance-transform peak. One convex top keeps a

@@ -24,13 +24,11 @@ from collections.abc import Sequence
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
+from assistd.perception.arrays import BoolArray
 from assistd.perception.object_measure import MeasuredObject
 from assistd.perception.segmenter import Instance
 from assistd.perception.table_plane import SceneGeometry
-
-BoolArray = npt.NDArray[np.bool_]
 
 TALL_MIN_PX = 40
 """Tall pixels a patch needs, after a 3×3 erosion that removes the thin lines and specks of

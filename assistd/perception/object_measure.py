@@ -25,17 +25,13 @@ from typing import cast
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
+from assistd.perception.arrays import F64, U8, BoolArray
 from assistd.perception.segmenter import Instance
 from assistd.perception.surfaces import steep_surfaces
 from assistd.perception.table_plane import SceneGeometry, TablePlane, intersect_plane
 from assistd.perception.top_faces import shaded
 from assistd.types import Frame, Grasp, Intrinsics, Mask
-
-F64 = npt.NDArray[np.float64]
-U8 = npt.NDArray[np.uint8]
-BoolArray = npt.NDArray[np.bool_]
 
 _TOP_BAND_M = 0.005
 """Measured pixels within 5 mm of the top height belong to the top (noise σ ≤ 2.7 mm)."""

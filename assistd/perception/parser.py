@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 
 from assistd.config import Config, PerceptionConfig
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
+from assistd.perception.arrays import BoolArray
 from assistd.perception.glyph_features import rectify_top
 from assistd.perception.non_blocks import (
     block_sized,
@@ -41,7 +41,6 @@ from assistd.types import Frame, ObjectMap
 
 _log = get_logger("assistd.perception.parser")
 
-BoolArray = npt.NDArray[np.bool_]
 
 FALLBACK_HEIGHT_M = 0.030
 """Top height assumed for an object without depth when no object of the frame has any

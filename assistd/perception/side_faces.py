@@ -22,8 +22,8 @@ from collections.abc import Sequence
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
+from assistd.perception.arrays import F64
 from assistd.perception.object_measure import MeasuredObject
 from assistd.perception.segmenter import Instance
 from assistd.perception.table_plane import SceneGeometry, intersect_plane
@@ -34,8 +34,6 @@ _UNDER = 0.85
 _NOISE_M = 0.004
 """How much wider than the footprint a side face's points may stand (D435i depth noise at
 0.6 m, seen sideways by the oblique camera, and the top's rim a pixel short)."""
-
-F64 = npt.NDArray[np.float64]
 
 
 def _footprint(geo: SceneGeometry, obj: MeasuredObject) -> F64:

@@ -11,8 +11,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-BoolArray = npt.NDArray[np.bool_]
-F32 = npt.NDArray[np.float32]
+from assistd.perception.arrays import F32, BoolArray
 
 STEEP_M = 0.003
 """Height difference between pixels two apart above which a surface is a side: a side face

@@ -26,10 +26,10 @@ from typing import cast
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
 from assistd.errors import ConfigError
 from assistd.package_data import data_dir
+from assistd.perception.arrays import F32, U8
 from assistd.perception.glyph_features import (
     CROP_PX,
     FEATURE_VERSION,
@@ -41,9 +41,6 @@ from assistd.perception.glyph_features import (
     underline_offset,
 )
 from assistd.symbols import SYMBOLS as SYMBOLS  # the alphabet it reads, re-exported
-
-U8 = npt.NDArray[np.uint8]
-F32 = npt.NDArray[np.float32]
 
 REJECT = "reject"
 """The network's sixteenth class: not a symbol as it lies (blank, a letter, a turned digit)."""

@@ -23,11 +23,8 @@ import numpy.typing as npt
 
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
+from assistd.perception.arrays import F32, F64, BoolArray
 from assistd.types import Frame, Intrinsics
-
-F32 = npt.NDArray[np.float32]
-F64 = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 _log = get_logger("assistd.perception.geometry")
 

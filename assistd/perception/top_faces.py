@@ -24,11 +24,8 @@ from typing import cast
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
-U8 = npt.NDArray[np.uint8]
-F32 = npt.NDArray[np.float32]
-BoolArray = npt.NDArray[np.bool_]
+from assistd.perception.arrays import F32, U8, BoolArray
 
 VALLEY_KERNEL = 5
 """Black-hat window: lines up to 4 px wide (two rims and a slot at 0.6 m) are valleys; a

@@ -11,26 +11,9 @@ Modules: :mod:`.protocol` (frames and values on the wire), :mod:`.urdf` (the arm
 :mod:`.server` (the pty and its thread); :mod:`.config` and :mod:`.hooks` hold the types.
 """
 
-# Also re-exported for the tests and tools that import them from here: the controller's
-# kinematics. The emulated arm's motion uses none of its FK or IK (it places and solves its arm
-# with the URDF: urdf_flange, urdf_inverse_kinematics); what it shares are the wire conventions
-# (pose_to_matrix / matrix_to_pose, the firmware's XYZ Euler angles) and the stick figure it
-# reports for drawing (joint_origins).
-from assistd.geometry.kinematics import (
-    DH_A_MM,
-    DH_ALPHA_RAD,
-    DH_D_MM,
-    DH_THETA_OFFSET_RAD,
-    JOINT_MAX_DEG,
-    JOINT_MIN_DEG,
-    forward_kinematics,
-    inverse_kinematics,
-    joint_origins,
-    matrix_to_pose,
-    pose_to_matrix,
-)
+from assistd.arms.base import Pose
 from assistd.sim.firmware.config import EmulatorConfig, FirmwareFaults, Silence
-from assistd.sim.firmware.hooks import ArmSnapshot, ArmWorldHooks, NullWorldHooks, Pose
+from assistd.sim.firmware.hooks import ArmSnapshot, ArmWorldHooks, NullWorldHooks
 from assistd.sim.firmware.protocol import Cmd, FrameParser, encode_frame
 from assistd.sim.firmware.server import MyCobot280Emulator, ReceivedFrame
 from assistd.sim.firmware.urdf import (
@@ -41,12 +24,6 @@ from assistd.sim.firmware.urdf import (
 )
 
 __all__ = [
-    "DH_ALPHA_RAD",
-    "DH_A_MM",
-    "DH_D_MM",
-    "DH_THETA_OFFSET_RAD",
-    "JOINT_MAX_DEG",
-    "JOINT_MIN_DEG",
     "ArmSnapshot",
     "ArmWorldHooks",
     "Cmd",
@@ -59,11 +36,6 @@ __all__ = [
     "ReceivedFrame",
     "Silence",
     "encode_frame",
-    "forward_kinematics",
-    "inverse_kinematics",
-    "joint_origins",
-    "matrix_to_pose",
-    "pose_to_matrix",
     "urdf_flange",
     "urdf_inverse_kinematics",
 ]

@@ -5,34 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-from numpy.typing import NDArray
-
-from assistd.geometry.kinematics import matrix_to_pose, pose_to_matrix
-
-Mat = NDArray[np.float64]
-
-
-@dataclass(frozen=True, slots=True)
-class Pose:
-    """A pose in the robot base frame: millimetres and fixed-axis XYZ Euler degrees."""
-
-    x: float
-    y: float
-    z: float
-    rx: float
-    ry: float
-    rz: float
-
-    @classmethod
-    def from_matrix(cls, t: Mat) -> Pose:
-        return cls(*matrix_to_pose(t))
-
-    def matrix(self) -> Mat:
-        return pose_to_matrix(self.as_list())
-
-    def as_list(self) -> list[float]:
-        return [self.x, self.y, self.z, self.rx, self.ry, self.rz]
+from assistd.arms.base import Pose
 
 
 @dataclass(frozen=True, slots=True)

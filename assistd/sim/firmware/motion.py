@@ -16,6 +16,7 @@ from typing import TypeAlias
 
 import numpy as np
 
+from assistd.arms.base import Pose
 from assistd.geometry.kinematics import (
     JOINT_MAX_DEG,
     JOINT_MIN_DEG,
@@ -27,7 +28,7 @@ from assistd.geometry.kinematics import (
 )
 from assistd.sim.firmware import urdf
 from assistd.sim.firmware.config import EmulatorConfig
-from assistd.sim.firmware.hooks import ArmSnapshot, ArmWorldHooks, Pose
+from assistd.sim.firmware.hooks import ArmSnapshot, ArmWorldHooks
 from assistd.sim.firmware.protocol import Six
 from assistd.sim.firmware.urdf import Mat, Vec, urdf_flange, urdf_inverse_kinematics
 
