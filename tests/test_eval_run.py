@@ -39,7 +39,13 @@ def eval_demo(out: Path, *argv: str) -> tuple[Result, dict[str, Any]]:
 
 def test_eval_on_the_demo_suite_completes_and_waits(tmp_path: Path) -> None:
     out = tmp_path / "eval"
-    _, results = eval_demo(out, "--modes", "proposed")
+    # Two trials at once: each in a worker process of its own (the results as one run's).
+    _, results = eval_demo(out, "--modes", "proposed", "--concurrency", "2")
+    assert [t["record"]["scenario_id"] for t in results["trials"]] == ["demo", "demo-wait"]
+    sessions = [json.loads(p.read_text()) for p in sorted(out.glob("trials/*/session.json"))]
+    assert len(sessions) == 2
+    starts, ends = ([s[k] for s in sessions] for k in ("started_at", "ended_at"))
+    assert max(starts) < min(ends), "the two trials did not run at the same time"
     by_id = {t["record"]["scenario_id"]: t for t in results["trials"]}
     solved, waited = by_id["demo"], by_id["demo-wait"]
     assert solved["record"]["status"] == "executed" and solved["score"]["success"]

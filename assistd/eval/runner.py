@@ -16,9 +16,12 @@ the :class:`~assistd.eval.trial.TrialRecord` that :mod:`assistd.eval.metrics` sc
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
+import multiprocessing
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -29,12 +32,13 @@ from assistd.config import CalibrationConfig, Config, MonitorConfig, SimCamera
 from assistd.errors import ConfigError
 from assistd.eval.trial import Mode, Region, TrialObject, TrialRecord
 from assistd.geometry.calibration import Calibration, load_from_config
-from assistd.logs import get_logger
+from assistd.logs import configure_logging, get_logger
 from assistd.loop.controller import ActResult, EventSink
 from assistd.loop.session_sink import SessionEventSink
 from assistd.planning.base import MODES, PlannerPayload, PlanResult
 from assistd.session.recorder import SessionRecorder
 from assistd.sim.human import HumanStyle
+from assistd.sim.render_process import RenderProcess
 from assistd.sim.scenario import Scenario
 from assistd.sim.scenarios import suite
 from assistd.sim.scene import SimScene
@@ -191,6 +195,11 @@ async def run_trial(
     calibration = load_from_config(config.calibration)
     assert isinstance(config.camera, SimCamera)
     point = one_decision_point(scenario)
+    # Rendering in a process of its own, as `assistd run` does: in this one it would hold the
+    # GIL that the daemon, the serial thread and the emulator share.
+    renderer = (
+        RenderProcess(calibration, seed=settings.seed) if config.camera.render_process else None
+    )
     # The person waits for the robot's turn (a long tail): the trial ends at its decision.
     scene = SimScene(
         point,
@@ -199,6 +208,7 @@ async def run_trial(
         calibration=calibration,
         style=HumanStyle.person(settings.seed, tail_s=40.0),
         block_font=config.camera.block_font,
+        renderer=renderer,
     )
     scene.world.slips = settings.slips
     source = SimSource(config.camera, calibration=calibration, continuous=False, scene=scene)
@@ -222,6 +232,8 @@ async def run_trial(
         await asyncio.wait_for(pipeline.run(), settings.trial_timeout_s)
     except asyncio.TimeoutError:
         log.error("trial timed out", trial=trial_id)
+    finally:
+        source.close()
     with scene.lock:
         final_world = scene.world.copy()
     return _record(trial_id, scenario, mode, config, recorder, final_world, calibration, started)
@@ -333,20 +345,62 @@ async def run_eval(
             "choose another folder or remove it (results are never overwritten)"
         )
     jobs = [(s, m) for m in settings.modes for s in scenarios]
-    gate = asyncio.Semaphore(max(1, settings.concurrency))
     results: dict[int, TrialRecord] = {}
 
-    async def one(index: int, scenario: Scenario, mode: Mode) -> None:
-        async with gate:
-            record = await run_trial(base, scenario, mode, settings, out_dir)
+    def done(index: int, record: TrialRecord) -> None:
         results[index] = record
         progress(
             f"[{len(results)}/{len(jobs)}] {record.trial_id}: {record.status.value}"
             + (f" ({record.final_expression})" if record.final_expression else "")
         )
 
-    await asyncio.gather(*(one(i, s, m) for i, (s, m) in enumerate(jobs)))
+    if settings.concurrency <= 1:
+        for i, (scenario, mode) in enumerate(jobs):
+            done(i, await run_trial(base, scenario, mode, settings, out_dir))
+    else:
+        await _run_in_workers(base, settings, out_dir, jobs, done)
     return [results[i] for i in range(len(jobs))]
+
+
+async def _run_in_workers(
+    base: Config,
+    settings: EvalSettings,
+    out_dir: Path,
+    jobs: list[tuple[Scenario, Mode]],
+    done: Callable[[int, TrialRecord], None],
+) -> None:
+    """Each trial in a worker process of its own: a trial's daemon, serial thread and
+    emulator share one GIL, so trials in one process would take turns on it."""
+    loop = asyncio.get_running_loop()
+    level = logging.getLevelName(logging.getLogger().getEffectiveLevel()).lower()
+    pool = ProcessPoolExecutor(
+        max_workers=settings.concurrency,
+        mp_context=multiprocessing.get_context("spawn"),  # the parent has threads
+        initializer=_start_worker,
+        initargs=(level, base.logging.format),
+    )
+
+    async def one(index: int, scenario: Scenario, mode: Mode) -> None:
+        args = (base, scenario, mode, settings, out_dir)
+        done(index, await loop.run_in_executor(pool, _trial_in_worker, *args))
+
+    try:
+        await asyncio.gather(*(one(i, s, m) for i, (s, m) in enumerate(jobs)))
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _start_worker(level: str, fmt: str) -> None:
+    from assistd.malloc_tuning import tune_malloc
+
+    tune_malloc()
+    configure_logging(level, fmt)
+
+
+def _trial_in_worker(
+    base: Config, scenario: Scenario, mode: Mode, settings: EvalSettings, out_dir: Path
+) -> TrialRecord:
+    return asyncio.run(run_trial(base, scenario, mode, settings, out_dir))
 
 
 def parse_modes(text: str) -> tuple[Mode, ...]:

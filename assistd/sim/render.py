@@ -315,16 +315,18 @@ class Renderer(RendererBase):
         t = (-b - np.sqrt(np.where(hit, disc, 0.0))) / (2.0 * a)
         zroi = target.zbuf[y0:y1, x0:x1]
         vis = hit & (t > NEAR_M) & (t < zroi)
-        if not vis.any():
+        rows, cols = np.nonzero(vis)
+        if not len(rows):
             return
-        nx = (t * rx - c[0]) / r
-        ny = (t * ry - c[1]) / r
+        t = t[rows, cols]  # shaded only where seen
+        nx = (t * rx[0, cols] - c[0]) / r
+        ny = (t * ry[rows, 0] - c[1]) / r
         nz = (t - c[2]) / r
         lc = self._light_cam
         shade = _AMBIENT + _DIFFUSE * np.maximum(0.0, nx * lc[0] + ny * lc[1] + nz * lc[2])
-        colour = np.clip(shade[..., None] * np.asarray(sphere.color, np.float64), 0, 255)
-        zroi[vis] = t[vis].astype(np.float32)
-        target.color[y0:y1, x0:x1][vis] = colour[vis].astype(np.uint8)
+        colour = np.clip(shade[:, None] * np.asarray(sphere.color, np.float64), 0, 255)
+        zroi[rows, cols] = t.astype(np.float32)
+        target.color[y0:y1, x0:x1][rows, cols] = colour.astype(np.uint8)
         target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
 
     def _textured_quad(self, target: _Target, quad: TexturedQuad) -> None:
@@ -365,7 +367,7 @@ class Renderer(RendererBase):
         vignette = self._vignette_at(cam.mean(axis=0))
         shade = (_AMBIENT + _DIFFUSE * max(0.0, float(front @ _LIGHT_BASE))) * vignette
         warped = cv2.convertScaleAbs(warped, alpha=shade)
-        np.copyto(target.color[y0:y1, x0:x1], warped, where=vis[..., None])
+        cv2.copyTo(warped, vis.view(np.uint8), target.color[y0:y1, x0:x1])
         target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
 
     # --- rasterisation ------------------------------------------------------------------
@@ -414,13 +416,13 @@ class Renderer(RendererBase):
         vis = self._depth_test(target, local, (x0, y0, x1, y1), normal, d)
         croi = target.color[y0:y1, x0:x1]
         if texture is None:
-            np.copyto(croi, np.array(colour, np.uint8), where=vis[..., None])
+            _fill(croi, vis, colour)
         else:
             n = texture.shape[0]
             warped = _warp(texture, self._tex_src[n], local, (x1 - x0, y1 - y0))
             if texture_gain != 1.0:
                 warped = cv2.convertScaleAbs(warped, alpha=texture_gain)
-            np.copyto(croi, warped, where=vis[..., None])
+            cv2.copyTo(warped, vis.view(np.uint8), croi)
         target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
 
     def _depth_test(
@@ -446,7 +448,7 @@ class Renderer(RendererBase):
         vis = mask.view(np.bool_)
         vis &= z < zroi
         vis &= z > NEAR_M
-        np.copyto(zroi, z, where=vis)
+        cv2.copyTo(z, vis.view(np.uint8), zroi)
         return vis
 
     def _vignette_at(self, point: FloatArray) -> float:
@@ -454,6 +456,17 @@ class Renderer(RendererBase):
         u = min(max(int(point[0] / point[2] * self._fx + self._ppx), 0), self._w - 1)
         v = min(max(int(point[1] / point[2] * self._fy + self._ppy), 0), self._h - 1)
         return float(self._vignette[v, u])
+
+
+# --- helpers --------------------------------------------------------------------------------
+
+
+def _fill(image: U8, where: npt.NDArray[np.bool_], colour: BGR) -> None:
+    """``image[where] = colour`` in place, through OpenCV (numpy's masked, broadcast copy is
+    an order of magnitude slower, and the arm fills some sixty faces a frame)."""
+    solid = np.empty(image.shape, np.uint8)
+    cv2.rectangle(solid, (0, 0), (image.shape[1], image.shape[0]), colour, -1)
+    cv2.copyTo(solid, where.view(np.uint8), image)
 
 
 # --- geometry helpers -----------------------------------------------------------------------

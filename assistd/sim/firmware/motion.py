@@ -132,6 +132,8 @@ class Arm:
     def _follow_line(self, m: _LinearMotion, s: float) -> bool:
         """Track the line from ``m.done`` to ``s`` in steps short enough that each IK solution
         is adjacent to the last, however far one clock jump goes; False if the line broke."""
+        if s <= m.done:
+            return True  # no time passed (the scene's clock waits for its next frame)
         steps = max(1, math.ceil((s - m.done) * m.steps))
         start = m.done
         for k in range(1, steps + 1):
