@@ -322,3 +322,22 @@ def test_primitives_share_the_z_buffer(cal: Calibration, perfect: Renderer) -> N
     frame = perfect.render(world, [under])
     point = _pixel_point(cal, frame, target.top_centre())
     assert np.linalg.norm(point - np.array(target.top_centre())) < 1e-3
+
+
+def test_a_face_seen_edge_on_writes_no_depth_in_front_of_its_block(
+    cal: Calibration, perfect: Renderer
+) -> None:
+    """sim40-02's final scene: one block's side is seen almost edge-on. The outline of a
+    rasterised face takes pixels its plane only extrapolates to; there that side's plane lay
+    up to 90 mm in front of the block (and its stereo shadow cut a hole in the neighbour's
+    top). Nothing in the frame may be nearer than both the bare table there and the nearest
+    block corner, to a pixel's worth (5 mm)."""
+    world = suite("sim40", cal)[1].final_world()
+    assert not world.props  # blocks only: the nearest thing is a block's corner
+    frame = perfect.render(world)
+    corners = np.vstack([b.corners() for b in world.blocks.values()])
+    nearest_m = float(cal.base_to_camera(corners)[:, 2].min())
+    depth_m = frame.depth.astype(np.float64) * frame.depth_scale
+    table_m = perfect.table_depth_m()
+    wrong = (depth_m > 0) & (depth_m < np.minimum(table_m, nearest_m) - 0.005)
+    assert not wrong.any(), [(int(u), int(v)) for v, u in zip(*np.nonzero(wrong), strict=True)]

@@ -35,6 +35,8 @@ U8 = npt.NDArray[np.uint8]
 DEPTH_SCALE = 0.001
 NEAR_M = 0.02
 """Geometry closer than this to the optical centre is clipped away."""
+_EXTRAPOLATE_M = 0.005
+"""How far beyond its vertices' depths a face's outline pixels may lie (see _depth_test)."""
 
 _LIGHT_BASE = np.array([0.35, 0.25, 1.0]) / np.linalg.norm([0.35, 0.25, 1.0])
 """Direction towards the (ceiling) light, base frame: above, slightly from the person's side."""
@@ -359,7 +361,7 @@ class Renderer(RendererBase):
         if abs(d) < 1e-9:
             return
         local = uv - (x0, y0)
-        vis = self._depth_test(target, local, (x0, y0, x1, y1), normal, d)
+        vis = self._depth_test(target, local, (x0, y0, x1, y1), normal, d, cam[:, 2])
         src = np.array(
             [[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], np.float32
         )
@@ -413,7 +415,7 @@ class Renderer(RendererBase):
         if abs(d) < 1e-9:
             return  # the plane passes through the optical centre: seen edge-on
         local = uv - (x0, y0)
-        vis = self._depth_test(target, local, (x0, y0, x1, y1), normal, d)
+        vis = self._depth_test(target, local, (x0, y0, x1, y1), normal, d, cam[:, 2])
         croi = target.color[y0:y1, x0:x1]
         if texture is None:
             _fill(croi, vis, colour)
@@ -432,9 +434,15 @@ class Renderer(RendererBase):
         roi: tuple[int, int, int, int],
         normal: FloatArray,
         d: float,
+        vertex_z: FloatArray,
     ) -> npt.NDArray[np.bool_]:
         """Z-test the convex polygon ``local`` (pixels from the corner of ``roi``) on the plane
-        n·X = d: write its depth where it is in front, and return those pixels."""
+        n·X = d: write its depth where it is in front, and return those pixels.
+
+        The plane's depth is kept within a few millimetres of its vertices' (``vertex_z``): the
+        rasterised outline takes pixels whose rays miss the polygon, and for a face seen nearly
+        edge-on the plane there lies far in front of it (a block's side gave pixels 90 mm
+        nearer than the block, whose stereo shadow then cut a hole in its neighbour's top)."""
         x0, y0, x1, y1 = roi
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
         cv2.fillConvexPoly(mask, np.rint(local * 16).astype(np.int32), 1, cv2.LINE_8, 4)
@@ -444,6 +452,8 @@ class Renderer(RendererBase):
         denom += np.float32(normal[2])
         with np.errstate(divide="ignore", invalid="ignore"):
             z = np.float32(d) / denom
+        lo, hi = float(vertex_z.min()) - _EXTRAPOLATE_M, float(vertex_z.max()) + _EXTRAPOLATE_M
+        np.clip(z, np.float32(lo), np.float32(hi), out=z)
         zroi = target.zbuf[y0:y1, x0:x1]
         vis = mask.view(np.bool_)
         vis &= z < zroi
