@@ -30,6 +30,7 @@ from assistd.perception.segmenter import Instance, Segmenter
 from assistd.perception.table_plane import SceneGeometry
 from assistd.sim.primitives import Box
 from assistd.sim.render import Renderer
+from assistd.sim.scenarios import suite
 from assistd.sim.world import Block, World
 from assistd.types import Frame, Mask, ObjectMap
 
@@ -229,7 +230,6 @@ def test_every_instance_is_well_formed(scenes: list[Scene], parses: dict[str, Pa
 
 
 def test_an_empty_table_parses_to_an_empty_map(parser: Parser, cal: Calibration) -> None:
-    from assistd.sim.render import Renderer
 
     frame = Renderer(cal, seed=4).render(World.from_calibration(cal))
     assert len(parser.parse(frame)) == 0
@@ -409,3 +409,18 @@ def test_a_narrow_piece_that_touches_nothing_is_still_an_object(
     apart = _cut_parser(parser, bottom_rows(6, gap=3)).parse(scene.frame)
     assert len(apart) == len(whole) + 1
     assert min(1000.0 * apart[i].size_m[1] for i in apart.ids()) < 12.0
+
+
+def test_a_top_counts_its_print_in_the_share_that_is_seen(cal: Calibration, parser: Parser) -> None:
+    """sim40-02's "6" is printed large and dark: leaving its ink out of the visible top made
+    the face look 67 % seen (under the reader's 75 % floor), and the block was not read. The
+    print is at the top's height, so it is part of the face; a hidden part is not."""
+    world = suite("sim40", cal)[1].final_world()
+    for k in range(4):  # the ink split the top differently in each frame's noise
+        frame = Renderer(cal, seed=k).render(world, frame_number=k)
+        result = parser.parse_detailed(frame)
+        by_best = {r.best: (o, r) for o, r in zip(result.objects, result.readings, strict=True)}
+        six, reading = by_best["6"]
+        assert six.top_fill >= 0.85 and reading.symbol == "6", (k, six.top_fill)
+        read = sorted(r.symbol or "?" for r in result.readings)
+        assert read == sorted(b.symbol for b in world.blocks.values()), k

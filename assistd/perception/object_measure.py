@@ -105,6 +105,13 @@ def measure_height(geo: SceneGeometry, instance: Instance) -> float | None:
     return float(np.median(near)) if near.size else rough
 
 
+def _top_fill(corners_px: F64, face: BoolArray, rect_area: float) -> float:
+    """Share of the footprint rectangle (pixels, in ``face``'s window) that ``face`` covers."""
+    inside = np.zeros(face.shape, np.uint8)
+    cv2.fillConvexPoly(inside, np.rint(corners_px * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+    return min(1.0, float(np.count_nonzero(face & inside.view(np.bool_))) / rect_area)
+
+
 def measure_object(
     geo: SceneGeometry,
     surfaces: SurfaceMaps,
@@ -135,8 +142,11 @@ def measure_object(
         # Measured pixels must be at the top's height; unmeasured ones go by their light.
         candidate &= (level & ~surfaces.steep[window]) | ~geo.valid[window]
     top = _main_region(candidate)
+    # What the top's fill counts: the print on it too (dark, so not in ``top``, but at the
+    # top's height); only what is hidden or is not at that height is missing.
+    face = mask & ((level & ~surfaces.steep[window]) | ~geo.valid[window]) if measured else top
     if np.count_nonzero(top) < 10 or (measured and h_top < low_m):
-        top = mask
+        top = face = mask
     ys, xs = np.nonzero(top)
     if ys.size < 3:
         return None
@@ -155,7 +165,7 @@ def measure_object(
     corners_px = geo.intrinsics.project_points(corners)
     corners_px = _canonical_order(corners_px)
     rect_area = abs(float(cv2.contourArea(corners_px.astype(np.float32))))
-    fill = min(1.0, float(ys.size) / rect_area) if rect_area > 0 else 0.0
+    fill = _top_fill(corners_px - (x0, y0), face, rect_area) if rect_area > 0 else 0.0
 
     long_m, short_m = max(w, h) / 1000.0, min(w, h) / 1000.0
     # The gripper closes across the short side: along the side of length min(w, h).
