@@ -26,6 +26,14 @@ class AssistdError(Exception):
     """Base of every error assistd raises on purpose."""
 
 
+class Interrupted(AssistdError):
+    """A stop signal (SIGINT, SIGTERM) ended a batch command before it finished."""
+
+    def __init__(self, message: str, signal_name: str) -> None:
+        super().__init__(message)
+        self.signal_name = signal_name
+
+
 class ConfigError(AssistdError):
     """A configuration file is invalid; the message names the file and the key path."""
 

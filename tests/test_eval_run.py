@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -132,3 +136,48 @@ def test_eval_refuses_to_mix_its_results_with_an_earlier_run(tmp_path: Path) -> 
     )
     assert result.exit_code == 2
     assert "already holds the trials of an earlier run" in result.output
+
+
+@pytest.mark.parametrize("concurrency", [1, 2])
+def test_sigterm_stops_the_whole_eval_and_leaves_no_process_behind(
+    tmp_path: Path, concurrency: int
+) -> None:
+    """A real SIGTERM to a real `assistd eval` (in its own session, so that every process it
+    starts can be counted afterwards): it stops the trials in progress, starts no other,
+    writes no results, says so in one line and exits 143; no worker or renderer is left."""
+    out = tmp_path / "eval"
+    argv = [sys.executable, "-m", "assistd", "eval", "--suite", "sim40", "--limit", "4"]
+    argv += ["--config", str(REPO / "configs" / "sim.toml"), "--out", str(out)]
+    argv += ["--concurrency", str(concurrency)]
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(out.glob("trials/*/events.jsonl"))) < concurrency:
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
+            time.sleep(0.2)
+        time.sleep(1.0)  # the trials are under way
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 128 + signal.SIGTERM, stderr
+    errors = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "stopped by SIGTERM" in errors[0], stderr
+    assert not (out / "results.json").exists()
+    assert len(list(out.glob("trials/*"))) == concurrency, "a trial started after the signal"
+    deadline = time.monotonic() + 10
+    while _group_alive(proc.pid):
+        assert time.monotonic() < deadline, "a process of the eval outlived it"
+        time.sleep(0.2)
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import enum
+import signal
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -12,7 +13,7 @@ import typer
 
 from assistd.cli.common import _check_key, _fail, _load, _setup_logging
 from assistd.config import Config, PlannerConfig
-from assistd.errors import AssistdError, ConfigError
+from assistd.errors import AssistdError, ConfigError, Interrupted
 
 
 class EvalPlanner(str, enum.Enum):
@@ -77,6 +78,13 @@ def eval_command(
             "seconds": round(time.monotonic() - started, 1),
         }
         written = write_results(out, trials, meta)
+    except Interrupted as exc:
+        typer.echo(
+            f"error: stopped by {exc.signal_name} ({exc}); no results written, the trials "
+            f"run so far are in {out / 'trials'}",
+            err=True,
+        )
+        raise typer.Exit(128 + signal.Signals[exc.signal_name].value) from exc
     except (AssistdError, OSError) as exc:
         _fail(exc if isinstance(exc, AssistdError) else ConfigError(str(exc)))
     typer.echo((out / "report.md").read_text())

@@ -19,9 +19,11 @@ import asyncio
 import logging
 import math
 import multiprocessing
+import signal
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -29,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from assistd.config import CalibrationConfig, Config, MonitorConfig, SimCamera
-from assistd.errors import ConfigError
+from assistd.errors import ConfigError, Interrupted
 from assistd.eval.trial import Mode, Region, TrialObject, TrialRecord
 from assistd.geometry.calibration import Calibration, load_from_config
 from assistd.logs import configure_logging, get_logger
@@ -234,6 +236,10 @@ async def run_trial(
         log.error("trial timed out", trial=trial_id)
     finally:
         source.close()
+    stop = pipeline.supervisor.stop_reason or ""
+    if stop.startswith("signal "):  # the trial's supervisor took it: the whole run stops
+        name = stop.removeprefix("signal ")
+        raise Interrupted(f"during trial {trial_id}", name)
     with scene.lock:
         final_world = scene.world.copy()
     return _record(trial_id, scenario, mode, config, recorder, final_world, calibration, started)
@@ -373,6 +379,7 @@ async def _run_in_workers(
     emulator share one GIL, so trials in one process would take turns on it."""
     loop = asyncio.get_running_loop()
     level = logging.getLevelName(logging.getLogger().getEffectiveLevel()).lower()
+    signalled: list[str] = []
     pool = ProcessPoolExecutor(
         max_workers=settings.concurrency,
         mp_context=multiprocessing.get_context("spawn"),  # the parent has threads
@@ -384,10 +391,39 @@ async def _run_in_workers(
         args = (base, scenario, mode, settings, out_dir)
         done(index, await loop.run_in_executor(pool, _trial_in_worker, *args))
 
+    def on_signal(name: str) -> None:
+        # Each worker's trial stops as `assistd run` does on SIGTERM; a worker between
+        # trials just ends. Nothing outlives the run.
+        signalled.append(name)
+        for worker in multiprocessing.active_children():
+            worker.terminate()
+
+    handled = _handle_stop_signals(loop, on_signal)
     try:
         await asyncio.gather(*(one(i, s, m) for i, (s, m) in enumerate(jobs)))
+    except BrokenProcessPool as exc:
+        if not signalled:
+            raise
+        raise Interrupted("the trials in progress were stopped", signalled[0]) from exc
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+        for sig in handled:
+            loop.remove_signal_handler(sig)
+    if signalled:
+        raise Interrupted("the trials in progress were stopped", signalled[0])
+
+
+def _handle_stop_signals(
+    loop: asyncio.AbstractEventLoop, handler: Callable[[str], None]
+) -> list[int]:
+    handled: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, handler, sig.name)
+            handled.append(sig)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass  # not the main thread: whoever runs the loop handles signals
+    return handled
 
 
 def _start_worker(level: str, fmt: str) -> None:
