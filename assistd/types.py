@@ -298,6 +298,8 @@ class ObjectInstance:
     grasp: Grasp
     symbol: str | None = None
     symbol_confidence: float = 0.0
+    symbol_could_be: tuple[str, ...] | None = None
+    """Unread (``symbol`` None): the symbols the reader does not rule out; None: any."""
 
 
 @dataclass(frozen=True, slots=True, eq=False)

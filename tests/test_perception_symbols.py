@@ -185,3 +185,21 @@ def test_an_untaught_symbol_is_not_read_as_a_taught_one(tmp_path: Path) -> None:
         reading = reader.read(face("\u2212" if font_file != "dkg.ttf" else "-", font_file))
         assert reading.symbol in ("-", None), (font_file, reading)
     assert reader.read(face("+", "dkg.ttf")).symbol == "+"
+
+
+@pytest.mark.parametrize("font_file", ["LiberationSerif-Bold.ttf", "Roboto-Regular.ttf"])
+def test_an_abstention_still_says_what_the_face_may_be(
+    reader: SymbolReader, font_file: str
+) -> None:
+    """Read from a face a third hidden, every symbol in held-out faces is abstained on; what
+    the network does not rule out keeps the true symbol and drops most of the others (the
+    rules planner uses it to rule a missing symbol out)."""
+    sizes = []
+    for symbol in SYMBOLS:
+        crop = face(PRINTED.get(symbol, symbol), font_file, underline=symbol in "69")
+        reading = reader.read(crop, visible=0.6)
+        assert reading.symbol is None and reading.could_be is not None
+        assert symbol in reading.could_be, (symbol, reading)
+        sizes.append(len(reading.could_be))
+    assert float(np.mean(sizes)) <= 2.0, sizes
+    assert reader.read(np.full((CROP_PX, CROP_PX, 3), 190, np.uint8)).could_be is None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -48,7 +49,9 @@ def demo_request() -> PlanRequest:
 
 
 def test_round_trip(tmp_path: Path) -> None:
-    request = demo_request()
+    objects = dict(demo_request().event.object_map.objects)
+    objects[1] = dataclasses.replace(objects[1], symbol=None, symbol_could_be=("5", "6"))
+    request = make_request("proposed", ObjectMap(objects))
     path = write_event_dir(tmp_path / "e0001", request.event, request.payload)
     names = {p.name for p in path.iterdir()}
     assert {"event.json", "objects.json", "masks.npz", "pre.jpg", "post_marked.jpg"} <= names
@@ -68,7 +71,9 @@ def test_round_trip(tmp_path: Path) -> None:
             b.grasp,
         )
         assert (a.symbol, a.symbol_confidence, a.score) == (b.symbol, b.symbol_confidence, b.score)
+        assert a.symbol_could_be == b.symbol_could_be
         assert np.array_equal(a.mask, b.mask)
+    assert read[1].symbol_could_be == ("5", "6")
     snap = back.event.snapshot
     assert snap.pre is not None and snap.pre.color.shape == request.event.snapshot.post.color.shape
     assert np.array_equal(snap.post.depth, request.event.snapshot.post.depth)
@@ -102,6 +107,11 @@ def test_broken_directories_name_the_file(tmp_path: Path) -> None:
     objects["objects"][0]["id"] = "three"
     (path / "objects.json").write_text(json.dumps(objects))
     with pytest.raises(SessionError, match=r"objects\.json: objects\[0\]\.id"):
+        read_event_dir(path)
+    objects["objects"][0]["id"] = 0
+    objects["objects"][0]["symbol_could_be"] = "5"
+    (path / "objects.json").write_text(json.dumps(objects))
+    with pytest.raises(SessionError, match=r"objects\[0\]\.symbol_could_be: expected a list"):
         read_event_dir(path)
     (path / "objects.json").write_text("{")
     with pytest.raises(SessionError, match=r"objects\.json: unreadable"):

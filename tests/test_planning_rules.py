@@ -328,3 +328,60 @@ def test_read_scene_orders_by_image_column(calibration: Calibration) -> None:
     anchors: list[Any] = [object_map[b.id].anchor[0] for b in scene.row]
     assert anchors == sorted(anchors)  # left to right in the image
     assert scene.row_text() == "1+2="
+
+
+def _unread(object_map: ObjectMap, could_be: dict[int, tuple[str, ...] | None]) -> ObjectMap:
+    """The map with these blocks unread, each with what the reader still allows it to be."""
+    objects = dict(object_map.objects)
+    for i, allowed in could_be.items():
+        objects[i] = dataclasses.replace(objects[i], symbol=None, symbol_could_be=allowed)
+    return ObjectMap(objects)
+
+
+async def test_an_unread_operator_no_reading_of_which_completes_is_no_valid_completion(
+    calibration: Calibration, sim40: list[Scenario]
+) -> None:
+    planner = RulesPlanner(calibration)
+    scenario = next(s for s in sim40 if not s.solvable and "-" in s.expression)
+    world = scenario.final_world()
+    op = next(b for b in world.blocks_in("work_area") if b.symbol == "-")
+    full = object_map_of(world, calibration)
+    # "-" or "=" (a second "=" is no expression): neither can be completed.
+    result = await plan_scene(planner, _unread(full, {op.id: ("-", "=")}))
+    assert result.plan is not None
+    (action,) = result.plan.actions
+    assert isinstance(action, WaitAction) and action.code == "no_valid_completion", action
+    assert str(op.id) in action.reason
+    # Anything (None), or no symbol at all (()): it cannot say.
+    for allowed in (None, ()):
+        result = await plan_scene(planner, _unread(full, {op.id: allowed}))
+        assert result.plan is not None and result.plan.actions[0].code == "unreadable"
+
+
+async def test_an_unread_block_a_reading_of_which_completes_is_unreadable_not_a_guess(
+    calibration: Calibration, sim40: list[Scenario]
+) -> None:
+    scenario = next(s for s in sim40 if s.solvable and "+" in s.expression)
+    world = scenario.final_world()
+    op = next(b for b in world.blocks_in("work_area") if b.symbol == "+")
+    unread = _unread(object_map_of(world, calibration), {op.id: ("+", "=")})
+    result = await plan_scene(RulesPlanner(calibration), unread)
+    assert result.outcome == "wait" and result.plan is not None
+    assert result.plan.actions[0].code == "unreadable"
+
+
+async def test_an_unread_candidate_the_reader_rules_out_is_not_the_missing_symbol(
+    calibration: Calibration, sim40: list[Scenario]
+) -> None:
+    scenario = next(s for s in sim40 if s.solvable and len(s.expected_result) == 1)
+    world = scenario.final_world()
+    result_block = next(
+        b for b in world.blocks_in("candidate_tray") if b.symbol == scenario.expected_result
+    )
+    others = [s for s in "0123456789" if s != scenario.expected_result]
+    planner, full = RulesPlanner(calibration), object_map_of(world, calibration)
+    for allowed, code in ((tuple(others[:2]), "no_valid_completion"), (None, "unreadable")):
+        result = await plan_scene(planner, _unread(full, {result_block.id: allowed}))
+        assert result.plan is not None
+        (action,) = result.plan.actions
+        assert isinstance(action, WaitAction) and action.code == code, (allowed, action)

@@ -18,6 +18,7 @@ import numpy as np
 
 from assistd.perception.marks import MarkTarget, place_labels
 from assistd.perception.object_measure import MeasuredObject
+from assistd.perception.symbols import Reading
 from assistd.types import ObjectInstance, ObjectMap
 
 
@@ -91,7 +92,7 @@ def _row_px(objects: Sequence[MeasuredObject]) -> float:
 def build_object_map(
     objects: Sequence[MeasuredObject],
     ids: Sequence[int],
-    readings: Sequence[tuple[str | None, float]],
+    readings: Sequence[Reading],
     image_size: tuple[int, int],
 ) -> ObjectMap:
     """Assemble T⁺: anchors are placed here, once, for the marks and the planner alike."""
@@ -99,7 +100,7 @@ def build_object_map(
         [MarkTarget(i, o.top_corners_px) for i, o in zip(ids, objects, strict=True)], image_size
     )
     entries: dict[int, ObjectInstance] = {}
-    for object_id, obj, (symbol, confidence) in zip(ids, objects, readings, strict=True):
+    for object_id, obj, reading in zip(ids, objects, readings, strict=True):
         entries[object_id] = ObjectInstance(
             id=object_id,
             box=obj.box,
@@ -109,7 +110,8 @@ def build_object_map(
             centroid_cam=obj.centroid_cam,
             size_m=obj.size_m,
             grasp=obj.grasp,
-            symbol=symbol,
-            symbol_confidence=confidence,
+            symbol=reading.symbol,
+            symbol_confidence=reading.confidence,
+            symbol_could_be=reading.could_be if reading.symbol is None else None,
         )
     return ObjectMap(dict(sorted(entries.items())))

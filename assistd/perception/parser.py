@@ -149,9 +149,7 @@ class Parser:
         symbols = [r.symbol for r in readings]
         ids = assign_ids(objects, symbols, previous, self.config.id_match_mm / 1000.0)
         size = (frame.intrinsics.width, frame.intrinsics.height)
-        object_map = build_object_map(
-            objects, ids, [(r.symbol, r.confidence) for r in readings], size
-        )
+        object_map = build_object_map(objects, ids, readings, size)
         timings["total_ms"] = _ms(start)
         _log.debug(
             "parsed",

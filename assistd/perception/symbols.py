@@ -61,6 +61,9 @@ _VISIBLE_FLOOR, _VISIBLE_FULL = 0.75, 0.85
 something hides part of the face, and a glyph read from part of itself is a guess."""
 _AMBIGUOUS_P = 0.3
 """A second turn reading another symbol at this probability makes the block ambiguous."""
+PLAUSIBLE_P = 0.02
+"""A symbol the network gives less than this at every turn is not what the face shows: an
+abstention still rules it out (a pale "=" it will not read is not the "6" a sum needs)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +81,9 @@ class Reading:
     """How far the glyph is turned clockwise from upright in the rectified crop, in 90° steps."""
     source: str = "model"
     """What read it: ``model`` (the default network) or ``taught`` (the user's templates)."""
+    could_be: tuple[str, ...] | None = None
+    """The symbols the network does not rule out (at least :data:`PLAUSIBLE_P` at some turn),
+    best first; None where it cannot say (taught templates, a blank or unread face)."""
 
 
 _BLANK = Reading(None, 0.0, "", 0.0, "", 0.0, 0)
@@ -273,7 +279,20 @@ class SymbolReader:
                 confidence = p1 * _seen(visible)
             else:
                 confidence = 0.0
-        reading = Reading(best, round(confidence, 3), best, round(p1, 3), runner, round(p2, 3), t1)
+        peak = sub.max(axis=0)
+        could_be = tuple(
+            classes[symbol_cols[j]] for j in np.argsort(-peak) if peak[j] >= PLAUSIBLE_P
+        )
+        reading = Reading(
+            best,
+            round(confidence, 3),
+            best,
+            round(p1, 3),
+            runner,
+            round(p2, 3),
+            t1,
+            could_be=could_be,
+        )
         return _accepted(reading, self.min_confidence)
 
 

@@ -15,17 +15,19 @@ map alone:
    needed).
 3. **Symbols** come from each ObjectInstance's ``symbol`` (the perception side's symbol
    reader); ``None``, an unknown glyph, or a confidence under ``min_symbol_confidence`` is
-   unreadable. An unreadable block in the work area makes the expression unreadable (wait); an
-   unreadable candidate cannot be chosen.
+   unreadable. An unreadable block in the work area makes the expression unreadable (wait),
+   unless no reading the reader allows for it (``symbol_could_be``) can be completed; an
+   unreadable candidate cannot be chosen, and is not the missing symbol the reader rules out.
 4. **The decision.** The row must end with ``=`` and its left-hand side evaluate exactly to a
    whole number; the result's symbols are taken from the candidates (lowest ID first when
    several show the same symbol) and placed right of ``=``, each further one right of the one
    before (multi-digit and negative results in reading order). When the candidates cannot
    spell the result, or the result is not whole, the plan is a wait coded
    ``no_valid_completion`` (``unreadable`` when a missing symbol may be on an unreadable
-   candidate). Other waits say what is missing: ``not_finished`` (an empty row, no ``=``, a row
-   ending in an operator), ``unreadable``, ``ambiguous`` (two ``=``, not an expression),
-   ``other`` (already complete).
+   candidate, or a completable reading of the row may be the true one). Other waits say what
+   is missing: ``not_finished`` (an empty row, no ``=``, a row ending in an operator),
+   ``unreadable``, ``ambiguous`` (two ``=``, not an expression), ``other`` (already
+   complete).
 
 The mode changes nothing here: the rules read T⁺ only, never the images, so all four modes
 get the same decision (the mode is still recorded with it).
@@ -34,10 +36,11 @@ get the same decision (the mode is still recorded with it).
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -71,6 +74,13 @@ class _Block:
     """Internal symbol, None when unreadable."""
     column: float
     """x/z in the camera frame: increases to the image's right."""
+    could_be: tuple[str, ...] | None = None
+    """Unreadable: the internal symbols the reader does not rule out; None: any."""
+
+    def may_be(self, symbol: str) -> bool:
+        return self.symbol == symbol or (
+            self.symbol is None and (self.could_be is None or symbol in self.could_be)
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +93,19 @@ class SceneReading:
 
     def row_text(self) -> str:
         return "".join(b.symbol or "?" for b in self.row)
+
+
+@dataclass(frozen=True, slots=True)
+class Missing:
+    """Why the candidates cannot spell the result."""
+
+    what: str
+    maybe_unread: bool
+    """An unread candidate may be the missing symbol."""
+
+
+_NOT_COMPLETABLE = frozenset({"no_valid_completion", "ambiguous"})
+"""Wait codes of a fully read row that no placement completes (see ``RulesPlanner.decide``)."""
 
 
 def _rect_distance(rect: Rect, x: float, y: float) -> float:
@@ -125,6 +148,12 @@ class RulesPlanner:
             return None
         return normalise(obj.symbol)
 
+    def _could_be(self, obj: ObjectInstance) -> tuple[str, ...] | None:
+        if obj.symbol is not None or obj.symbol_could_be is None:
+            return None  # read, or read under min_symbol_confidence: it may be anything
+        symbols = (normalise(s) for s in obj.symbol_could_be)
+        return tuple(dict.fromkeys(s for s in symbols if s is not None))
+
     def read_scene(self, object_map: ObjectMap) -> SceneReading:
         regions = self.calibration.workspace.regions
         work, tray = regions.work_area, regions.candidate_tray
@@ -138,7 +167,7 @@ class RulesPlanner:
                 ignored.append(object_id)
                 continue
             bx, by, _ = (float(v) for v in self.calibration.camera_to_base(np.array([x, y, z])))
-            block = _Block(object_id, self._symbol(obj), x / z)
+            block = _Block(object_id, self._symbol(obj), x / z, self._could_be(obj))
             d_work, d_tray = _rect_distance(work, bx, by), _rect_distance(tray, bx, by)
             if min(d_work, d_tray) > self.region_margin_m:
                 ignored.append(object_id)
@@ -154,15 +183,39 @@ class RulesPlanner:
 
     def decide(self, object_map: ObjectMap) -> Plan:
         scene = self.read_scene(object_map)
-        text = scene.row_text()
-        unreadable = [b.id for b in scene.row if b.symbol is None]
         if not scene.row:
             return _wait("not_finished", "the work area is empty: nothing to complete", "")
-        if unreadable:
-            ids = ", ".join(map(str, unreadable))
-            return _wait(
-                "unreadable", f"cannot read the symbol of block(s) {ids} in the work area", text
-            )
+        unread = [b for b in scene.row if b.symbol is None]
+        if not unread:
+            return self._decide_row(scene)
+        text = scene.row_text()
+        ids = ", ".join(str(b.id) for b in unread)
+        cannot = _wait(
+            "unreadable", f"cannot read the symbol of block(s) {ids} in the work area", text
+        )
+        options = [b.could_be for b in unread]
+        if not all(options) or math.prod(len(o or ()) for o in options) > 64:
+            return cannot  # any symbol (None), no symbol at all (()), or too many to try
+        # Each reading the reader allows; none of them completable is no valid completion.
+        readings: list[str] = []
+        for symbols in itertools.product(*(o or () for o in options)):
+            given = dict(zip((b.id for b in unread), symbols, strict=True))
+            row = tuple(replace(b, symbol=given.get(b.id, b.symbol)) for b in scene.row)
+            plan = self._decide_row(replace(scene, row=row))
+            wait = plan.actions[0] if len(plan.actions) == 1 else None
+            if not isinstance(wait, WaitAction) or wait.code not in _NOT_COMPLETABLE:
+                return cannot
+            readings.append("".join(b.symbol or "?" for b in row))
+        return _wait(
+            "no_valid_completion",
+            f"{NO_COMPLETION}: block(s) {ids} in the work area are unread, and no reading the "
+            f"reader allows ({', '.join(repr(r) for r in readings)}) can be completed",
+            text,
+        )
+
+    def _decide_row(self, scene: SceneReading) -> Plan:
+        """The decision for a work-area row whose every symbol is read."""
+        text = scene.row_text()
         equals = [i for i, b in enumerate(scene.row) if b.symbol == "="]
         if len(equals) != 1:
             code: WaitCode = "not_finished" if not equals else "ambiguous"
@@ -187,10 +240,10 @@ class RulesPlanner:
                 text,
             )
         chosen = self._choose(result, scene.candidates)
-        if isinstance(chosen, str):
-            # A missing symbol may be on a candidate the reader could not read.
-            code = "unreadable" if _UNREAD in chosen else "no_valid_completion"
-            return _wait(code, f"{NO_COMPLETION}: {lhs} = {result}, but {chosen}", text)
+        if isinstance(chosen, Missing):
+            # The missing symbol may be on a candidate the reader could not read.
+            code = "unreadable" if chosen.maybe_unread else "no_valid_completion"
+            return _wait(code, f"{NO_COMPLETION}: {lhs} = {result}, but {chosen.what}", text)
         actions: list[PickAction | PlaceAction | WaitAction] = []
         reference = scene.row[eq_index].id
         for block in chosen:
@@ -214,18 +267,22 @@ class RulesPlanner:
             actions=actions,
         )
 
-    def _choose(self, result: str, candidates: tuple[_Block, ...]) -> list[_Block] | str:
+    def _choose(self, result: str, candidates: tuple[_Block, ...]) -> list[_Block] | Missing:
         """The candidate blocks that spell ``result``, or what is missing."""
         pool = [b for b in candidates if b.symbol is not None]
         need, have = Counter(result), Counter(b.symbol for b in pool)
         for symbol, count in need.items():
             if have[symbol] < count:
-                unread = len(candidates) - len(pool)
-                extra = f"; {unread} {_UNREAD}" if unread else ""
-                return (
-                    f"it needs {count} block(s) {symbol!r} and the candidates have "
-                    f"{have[symbol]}{extra}"
+                unread = [b for b in candidates if b.symbol is None]
+                maybe = sum(b.may_be(symbol) for b in unread)
+                what = (
+                    f"it needs {count} block(s) {symbol!r} and the candidates have {have[symbol]}"
                 )
+                if maybe:
+                    what += f"; {maybe} {_UNREAD}"
+                elif unread:
+                    what += f"; {len(unread)} unread, which the reader rules out as {symbol!r}"
+                return Missing(what, maybe_unread=maybe > 0)
         chosen: list[_Block] = []
         for symbol in result:
             block = next(b for b in pool if b.symbol == symbol and b not in chosen)

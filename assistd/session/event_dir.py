@@ -11,7 +11,8 @@ re-plans::
     post.jpg          I⁺ without marks (from the snapshot's colour frame)
     post_depth.png    I⁺ depth, 16-bit PNG in device units (optional)
     objects.json      T⁺: per object id, anchor, box, score, centroid_cam, size_m, grasp,
-                      symbol, symbol_confidence
+                      symbol, symbol_confidence, symbol_could_be (unread: what it may be;
+                      null or absent: anything)
     masks.npz         the instance masks, ``id_<n>`` → bool H×W (optional)
     request.json      the planner's request(s), images elided to size and digest
     response.json     the planner's raw record (what the replay planner plays back)
@@ -121,7 +122,16 @@ def _object_json(obj: ObjectInstance) -> dict[str, Any]:
         },
         "symbol": obj.symbol,
         "symbol_confidence": float(obj.symbol_confidence),
+        "symbol_could_be": None if obj.symbol_could_be is None else list(obj.symbol_could_be),
     }
+
+
+def _could_be(value: object, where: str) -> tuple[str, ...] | None:
+    if value is None:
+        return None  # written before readers said what an unread block may be: anything
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise SessionError(f"{where}: expected a list of symbols or null")
+    return tuple(value)
 
 
 def write_event_dir(
@@ -275,6 +285,7 @@ def _read_objects(path: Path, masks: dict[int, np.ndarray[Any, Any]]) -> ObjectM
                 grasp=Grasp((gx, gy, gz), float(grasp["yaw"]), float(grasp["opening_m"])),
                 symbol=symbol if isinstance(symbol, str) else None,
                 symbol_confidence=float(item.get("symbol_confidence", 0.0)),
+                symbol_could_be=_could_be(item.get("symbol_could_be"), f"{where}.symbol_could_be"),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise SessionError(f"{where}: {type(exc).__name__}: {exc}") from exc
