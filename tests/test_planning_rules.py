@@ -261,6 +261,8 @@ def _row_world(calibration: Calibration, row: str, tray: str) -> World:
         ("8/2=", "4", "8/2=4"),
         ("3-7=", "-4", "3-7=-4"),  # a negative result: the sign, then the digit
         ("9*9=", "818", "9*9=81"),  # two blocks in reading order
+        ("9*9=8", "71", "9*9=81"),  # a result begun right of "=": the rest of it
+        ("3-7=-", "4", "3-7=-4"),
     ],
 )
 async def test_hand_made_rows(calibration: Calibration, row: str, tray: str, expected: str) -> None:
@@ -276,7 +278,9 @@ async def test_hand_made_rows(calibration: Calibration, row: str, tray: str, exp
         ("7/2=", "3", "no_valid_completion", f"{NO_COMPLETION}: 7/2 = 7/2 is not a whole number"),
         ("5/0=", "0", "no_valid_completion", "not an expression: division by zero"),
         ("2+3", "5", "not_finished", "no single '=' to complete"),
-        ("2+3=5", "5", "other", "'=' already has a right-hand side"),
+        ("2+3=5", "5", "other", "'=' already has a right-hand side: '2+3=5' is complete"),
+        ("9*9=7", "1", "other", "'7' does not begin 9*9 = 81"),
+        ("7/2=3", "5", "other", "'3' does not begin 7/2 = 7/2"),
         ("==", "5", "ambiguous", "no single '=' to complete"),
         ("2+=", "5", "not_finished", "not an expression"),
         ("2+3+5+=", "5", "not_finished", "not an expression"),

@@ -26,8 +26,9 @@ map alone:
    ``no_valid_completion`` (``unreadable`` when a missing symbol may be on an unreadable
    candidate, or a completable reading of the row may be the true one). Other waits say what
    is missing: ``not_finished`` (an empty row, no ``=``, a row ending in an operator),
-   ``unreadable``, ``ambiguous`` (two ``=``, not an expression), ``other`` (already
-   complete).
+   ``unreadable``, ``ambiguous`` (two ``=``, not an expression), ``other`` (already complete,
+   or a right-hand side that does not begin the result). A right-hand side that begins the
+   result (a digit the person put down, a placement verification lost track of) is completed.
 
 The mode changes nothing here: the rules read T⁺ only, never the images, so all four modes
 get the same decision (the mode is still recorded with it).
@@ -221,11 +222,7 @@ class RulesPlanner:
             code: WaitCode = "not_finished" if not equals else "ambiguous"
             return _wait(code, f"the work area reads {text!r}: no single '=' to complete", text)
         eq_index = equals[0]
-        if eq_index != len(scene.row) - 1:
-            return _wait(
-                "other", f"the work area reads {text!r}: '=' already has a right-hand side", text
-            )
-        lhs = text[:eq_index]
+        lhs, rhs = text[:eq_index], text[eq_index + 1 :]
         try:
             value = evaluate(lhs)
         except ExpressionError as exc:
@@ -233,19 +230,31 @@ class RulesPlanner:
                 exc.wait_code, f"the work area reads {text!r}, not an expression: {exc}", text
             )
         result = spell(value)
+        if rhs and rhs == result:
+            return _wait("other", f"'=' already has a right-hand side: {text!r} is complete", text)
+        if rhs and not (result or "").startswith(rhs):
+            return _wait(
+                "other",
+                f"the work area reads {text!r}: '=' already has a right-hand side, and "
+                f"{rhs!r} does not begin {lhs} = {result if result is not None else value}",
+                text,
+            )
         if result is None:
             return _wait(
                 "no_valid_completion",
                 f"{NO_COMPLETION}: {lhs} = {value} is not a whole number",
                 text,
             )
-        chosen = self._choose(result, scene.candidates)
+        # What is still missing: the whole result, or the rest of one begun right of "=" (a
+        # digit the person put down, or a placement whose verification failed).
+        missing = result[len(rhs) :]
+        chosen = self._choose(missing, scene.candidates)
         if isinstance(chosen, Missing):
             # The missing symbol may be on a candidate the reader could not read.
             code = "unreadable" if chosen.maybe_unread else "no_valid_completion"
             return _wait(code, f"{NO_COMPLETION}: {lhs} = {result}, but {chosen.what}", text)
         actions: list[PickAction | PlaceAction | WaitAction] = []
-        reference = scene.row[eq_index].id
+        reference = scene.row[-1].id
         for block in chosen:
             actions.append(PickAction(type="pick", target_id=block.id))
             actions.append(
@@ -261,9 +270,10 @@ class RulesPlanner:
         return Plan(
             reasoning=(
                 f"The work area reads {text!r}; {lhs} = {result}. The candidates hold "
-                f"{result!r} as block(s) {ids}, placed right of '=' in reading order."
+                f"{missing!r} as block(s) {ids}, placed right of {scene.row[-1].symbol!r} "
+                "in reading order."
             ),
-            goal=f"complete {text}{result}",
+            goal=f"complete {text}{missing}",
             actions=actions,
         )
 
