@@ -146,7 +146,7 @@ def test_sigterm_stops_the_whole_eval_and_leaves_no_process_behind(
     starts can be counted afterwards): it stops the trials in progress, starts no other,
     writes no results, says so in one line and exits 143; no worker or renderer is left."""
     out = tmp_path / "eval"
-    argv = [sys.executable, "-m", "assistd", "eval", "--suite", "sim40", "--limit", "4"]
+    argv = [sys.executable, "-m", "assistd", "eval", "--suite", "sim40", "--limit", "6"]
     argv += ["--config", str(REPO / "configs" / "sim.toml"), "--out", str(out)]
     argv += ["--concurrency", str(concurrency)]
     proc = subprocess.Popen(
@@ -157,7 +157,7 @@ def test_sigterm_stops_the_whole_eval_and_leaves_no_process_behind(
         while len(list(out.glob("trials/*/events.jsonl"))) < concurrency:
             assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
             time.sleep(0.2)
-        time.sleep(1.0)  # the trials are under way
+        time.sleep(3.0)  # the trials are under way (their supervisors take the signal)
         proc.send_signal(signal.SIGTERM)
         _, stderr = proc.communicate(timeout=60)
     finally:

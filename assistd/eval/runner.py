@@ -26,7 +26,7 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -49,6 +49,17 @@ from assistd.types import Decision, DecisionStatus, Event, WaitAction
 
 log = get_logger("assistd.eval")
 
+
+class EventLike(Protocol):
+    """A multiprocessing Event, as the workers see it."""
+
+    def is_set(self) -> bool: ...
+
+    def set(self) -> None: ...
+
+
+STOP_GRACE_S = 15.0
+"""After a stop signal, how long a worker's trial has to stop before the worker is killed."""
 ALWAYS_ON_MAX_QUERIES = 3
 """The paper caps each always-on trial at three planner queries."""
 MOVED_TOLERANCE_M = 0.006
@@ -380,11 +391,13 @@ async def _run_in_workers(
     loop = asyncio.get_running_loop()
     level = logging.getLevelName(logging.getLogger().getEffectiveLevel()).lower()
     signalled: list[str] = []
+    context = multiprocessing.get_context("spawn")  # the parent has threads
+    stop = context.Event()
     pool = ProcessPoolExecutor(
         max_workers=settings.concurrency,
-        mp_context=multiprocessing.get_context("spawn"),  # the parent has threads
+        mp_context=context,
         initializer=_start_worker,
-        initargs=(level, base.logging.format),
+        initargs=(level, base.logging.format, stop),
     )
 
     async def one(index: int, scenario: Scenario, mode: Mode) -> None:
@@ -392,9 +405,10 @@ async def _run_in_workers(
         done(index, await loop.run_in_executor(pool, _trial_in_worker, *args))
 
     def on_signal(name: str) -> None:
-        # Each worker's trial stops as `assistd run` does on SIGTERM; a worker between
-        # trials just ends. Nothing outlives the run.
+        # Trials already handed to a worker start no more; each worker's trial in progress
+        # stops as `assistd run` does on SIGTERM; a worker between trials just ends.
         signalled.append(name)
+        stop.set()
         for worker in multiprocessing.active_children():
             worker.terminate()
 
@@ -406,11 +420,28 @@ async def _run_in_workers(
             raise
         raise Interrupted("the trials in progress were stopped", signalled[0]) from exc
     finally:
+        if signalled:
+            pool.shutdown(wait=False, cancel_futures=True)
+            await _reap_workers(STOP_GRACE_S)
         pool.shutdown(wait=True, cancel_futures=True)
         for sig in handled:
             loop.remove_signal_handler(sig)
     if signalled:
         raise Interrupted("the trials in progress were stopped", signalled[0])
+
+
+async def _reap_workers(grace_s: float) -> None:
+    """Wait for the workers to end after a stop; kill those still there after ``grace_s`` (a
+    worker whose trial took the pool's own terminate as a stop request idles on forever)."""
+    await asyncio.to_thread(_join_workers, time.monotonic() + grace_s)
+    for worker in multiprocessing.active_children():
+        worker.kill()
+        worker.join(5.0)
+
+
+def _join_workers(deadline: float) -> None:
+    for worker in multiprocessing.active_children():
+        worker.join(max(0.0, deadline - time.monotonic()))
 
 
 def _handle_stop_signals(
@@ -426,9 +457,15 @@ def _handle_stop_signals(
     return handled
 
 
-def _start_worker(level: str, fmt: str) -> None:
+_stop_requested: EventLike | None = None
+"""In a worker: set by the parent when a stop signal came (see _run_in_workers)."""
+
+
+def _start_worker(level: str, fmt: str, stop: EventLike) -> None:
     from assistd.malloc_tuning import tune_malloc
 
+    global _stop_requested
+    _stop_requested = stop
     tune_malloc()
     configure_logging(level, fmt)
 
@@ -436,6 +473,8 @@ def _start_worker(level: str, fmt: str) -> None:
 def _trial_in_worker(
     base: Config, scenario: Scenario, mode: Mode, settings: EvalSettings, out_dir: Path
 ) -> TrialRecord:
+    if _stop_requested is not None and _stop_requested.is_set():
+        raise Interrupted(f"trial {scenario.id}@{mode} not started", "SIGTERM")
     return asyncio.run(run_trial(base, scenario, mode, settings, out_dir))
 
 
