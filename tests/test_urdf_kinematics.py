@@ -65,6 +65,7 @@ from assistd.geometry.kinematics import (
     JOINT_MIN_DEG,
     forward_kinematics,
     inverse_kinematics,
+    matrix_to_pose,
     pose_to_matrix,
 )
 from assistd.package_data import data_dir
@@ -378,7 +379,7 @@ def test_emulator_ignores_an_unreachable_target_with_error_32() -> None:
         # A reachable target for contrast: solved, and no error.
         _ask(port, firmware.Cmd.CLEAR_ERROR_INFO)
         angles = [30.0, -20.0, -60.0, -10.0, 5.0, 15.0]
-        target = firmware.matrix_to_pose(firmware.urdf_flange(angles))
+        target = matrix_to_pose(firmware.urdf_flange(angles))
         payload = _i16s(target, coords_scale) + _i16s(seed, [100.0] * 6)
         raw = struct.unpack(">6h", _ask(port, firmware.Cmd.SOLVE_INV_KINEMATICS, payload))
         solved = [v / 100.0 for v in raw]

@@ -368,3 +368,36 @@ def test_the_trial_plan_and_truth_of_a_scenario() -> None:
     assert truth.reads == scenario.expression + scenario.expected_result
     assert truth.success(10.0, 25.0), truth
     assert isinstance(Config(arm=ArmConfig(max_retries=0)).arm.max_retries, int)
+
+
+@pytest.mark.parametrize(("missing", "failure"), [("=", "Lost"), ("2", "Pick")])
+@pytest.mark.parametrize("bad_looks", [1, 2])
+async def test_a_block_missed_on_one_look_is_looked_for_again(
+    rig: SimRig, missing: str, failure: str, bad_looks: int
+) -> None:
+    """The first observation after a clean place misses a block (as a noisy frame can merge
+    two touching ones): the reference "=" (Lost) or the "2" that should have stayed (Pick).
+    A second look decides; missed on both looks, the failure stands."""
+    world = desk(Physics(placement_noise_m=0.0))
+    rig.hooks.world = world
+    seen, grounded = place_five(world)
+    step = rig.controller(world)
+    looks = 0
+
+    async def observe() -> ObjectMap:
+        nonlocal looks
+        looks += 1
+        truth = rig.observe(world).map
+        if looks > bad_looks:
+            return truth
+        gone = next(i for i, o in truth.objects.items() if o.symbol == missing)
+        return ObjectMap({i: o for i, o in truth.objects.items() if i != gone})
+
+    step.observe = observe
+    result = await step.run(grounded.plan, seen.map)
+    first = result.attempts[0]
+    assert looks == 2 and first.second_look and result.to_json()["attempts"][0]["second_look"]
+    if bad_looks == 1:
+        assert result.outcome.verified, result.outcome.detail
+    else:
+        assert result.outcome.failure == failure and "found" in result.outcome.detail

@@ -55,6 +55,9 @@ class Attempt:
     observation_error: str | None = None
     pair: int = 0
     """Which pick-and-place pair of the original plan this execution was."""
+    second_look: bool = False
+    """The first look after a clean execution failed verification; the verdict is a second
+    look's."""
 
     def to_json(self) -> dict[str, Any]:
         verdict = self.verdict
@@ -67,6 +70,7 @@ class Attempt:
             "verified": None if verdict is None else verdict.verified,
             "failure": None if verdict is None else verdict.failure,
             "detail": self.observation_error if verdict is None else verdict.detail,
+            "second_look": self.second_look,
         }
 
 
@@ -165,6 +169,18 @@ class ControllerStep:
             verdict = self.verifier.verify(
                 original, latest, report, pairs=[*done, index], unfinished=unfinished
             )
+            if report.ok and not verdict.verified:
+                # Blocks do not vanish or jump while the arm rests, but one noisy frame can
+                # parse two touching ones as one: a second look decides.
+                try:
+                    latest = await self.observe()
+                except AssistdError as exc:
+                    log.warning("no second look after a failed verification", error=str(exc))
+                else:
+                    attempt.second_look = True
+                    verdict = self.verifier.verify(
+                        original, latest, report, pairs=[*done, index], unfinished=unfinished
+                    )
             attempt.verdict = verdict
             matches = verdict.matches
             if verdict.verified:
