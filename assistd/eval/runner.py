@@ -19,7 +19,6 @@ import asyncio
 import logging
 import math
 import multiprocessing
-import signal
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -37,6 +36,7 @@ from assistd.geometry.calibration import Calibration, load_from_config
 from assistd.logs import configure_logging, get_logger
 from assistd.loop.controller import ActResult, EventSink
 from assistd.loop.session_sink import SessionEventSink
+from assistd.loop.supervisor import handle_stop_signals
 from assistd.planning.base import MODES, PlannerPayload, PlanResult
 from assistd.session.recorder import SessionRecorder
 from assistd.sim.human import HumanStyle
@@ -412,7 +412,7 @@ async def _run_in_workers(
         for worker in multiprocessing.active_children():
             worker.terminate()
 
-    handled = _handle_stop_signals(loop, on_signal)
+    handled = handle_stop_signals(loop, on_signal)
     try:
         await asyncio.gather(*(one(i, s, m) for i, (s, m) in enumerate(jobs)))
     except BrokenProcessPool as exc:
@@ -442,19 +442,6 @@ async def _reap_workers(grace_s: float) -> None:
 def _join_workers(deadline: float) -> None:
     for worker in multiprocessing.active_children():
         worker.join(max(0.0, deadline - time.monotonic()))
-
-
-def _handle_stop_signals(
-    loop: asyncio.AbstractEventLoop, handler: Callable[[str], None]
-) -> list[int]:
-    handled: list[int] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            loop.add_signal_handler(sig, handler, sig.name)
-            handled.append(sig)
-        except (NotImplementedError, RuntimeError, ValueError):
-            pass  # not the main thread: whoever runs the loop handles signals
-    return handled
 
 
 _stop_requested: EventLike | None = None

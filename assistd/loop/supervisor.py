@@ -124,7 +124,7 @@ class Supervisor:
         """Run every stage until they finish, one fails fatally, or a stop is requested."""
         loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
-        installed = self._install_signal_handlers(loop)
+        installed = handle_stop_signals(loop, lambda name: self._on_signal(f"signal {name}"))
         # A signal that came before these handlers, while the command started up, was
         # recorded by assistd.signals: stop now. Only then, so that none falls in between.
         if (early := signals.requested()) is not None:
@@ -171,16 +171,6 @@ class Supervisor:
         if self.stop_reason is None and not self.ready:
             self.stopped_in_startup = True
         self.request_stop(reason)
-
-    def _install_signal_handlers(self, loop: asyncio.AbstractEventLoop) -> list[int]:
-        installed: list[int] = []
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                loop.add_signal_handler(sig, self._on_signal, f"signal {sig.name}")
-                installed.append(sig)
-            except (NotImplementedError, RuntimeError, ValueError):
-                pass  # not the main thread (tests, embedding): the owner handles signals
-        return installed
 
     async def _supervise(self, stage: Stage) -> None:
         attempt = 0
@@ -308,3 +298,18 @@ async def _cancel_until_done(
             break
         _, pending = await asyncio.wait(pending, timeout=min(RECANCEL_S, remaining))
     return pending
+
+
+def handle_stop_signals(
+    loop: asyncio.AbstractEventLoop, handler: Callable[[str], None]
+) -> list[int]:
+    """Call ``handler(name)`` on SIGINT/SIGTERM in ``loop``; the signals it could take (none
+    off the main thread: tests, embedding, where the owner handles signals)."""
+    handled: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, handler, sig.name)
+            handled.append(sig)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass
+    return handled
