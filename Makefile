@@ -5,7 +5,7 @@ BIN     = $(VENV)/bin
 # The demo runs the simulator, the depth segmenter, the rules planner and the emulated arm
 # (the real pymycobot driver on the firmware emulator): no torch, no camera SDK.
 DEMO_EXTRAS ?= mycobot,sim
-TEST_EXTRAS ?= realsense,mycobot,sim,plot,viz,fastsam,dev
+TEST_EXTRAS ?= realsense,mycobot,sim,plot,viz,ui,fastsam,dev
 
 .PHONY: demo test lint typecheck system-deps clean
 

@@ -1,4 +1,5 @@
-"""Files read at run time that ship inside the wheel: the prompts and the nominal calibration.
+"""Files read at run time that ship inside the wheel: the prompts, the nominal calibration and
+the operator page.
 
 They live in the repository's top-level ``prompts/`` and ``calibration/``; ``assistd/data/``
 holds links to both, which setuptools follows when it builds the wheel, so an installed
@@ -27,3 +28,5 @@ PROMPTS_DIR = data_dir("prompts")
 """The system prompt, the mode blocks and the user-message framing (``prompts/``)."""
 CALIBRATION_DIR = data_dir("calibration")
 """The nominal calibration of the simulated workspace (``calibration/``): the default."""
+UI_PAGE = data_dir("ui") / "index.html"
+"""The operator page (:mod:`assistd.ui`): one HTML file with its script and style."""

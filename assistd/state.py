@@ -28,7 +28,8 @@ class StateError(AssistdError):
 @dataclass
 class DaemonState:
     phase: str = "starting"
-    """starting, monitoring, planning, executing, verifying, stopping, stopped."""
+    """starting, monitoring, planning, confirming (a plan waits for OK on the operator page),
+    executing, verifying, stopping, stopped."""
     pid: int = field(default_factory=os.getpid)
     started_at: float = field(default_factory=time.time)
     updated_at: float = field(default_factory=time.time)
@@ -42,6 +43,8 @@ class DaemonState:
     """not connected, connecting, ready, acting, failed: <reason>."""
     last_event: dict[str, Any] | None = None
     last_decision: dict[str, Any] | None = None
+    ui_url: str | None = None
+    """Where the operator page is served (``assistd run --ui``), when it is."""
     counters: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
@@ -202,6 +205,8 @@ def describe(state: dict[str, Any], now: float | None = None) -> str:
         f"  planner: {state.get('planner') or '-'} ({state.get('planner_status', 'unknown')})",
         f"  arm:     {state.get('arm') or '-'} ({state.get('arm_status', 'unknown')})",
     ]
+    if state.get("ui_url"):
+        lines.append(f"  operator page: {state['ui_url']}")
     event = state.get("last_event")
     if event:
         lines.append(f"  last event:    {event.get('event_id')} at t={event.get('offset_t')}")

@@ -378,7 +378,7 @@ class PlaceAction(BaseModel):
 
 
 WaitCode = Literal[
-    "no_valid_completion", "not_finished", "unreadable", "ambiguous", "unsafe", "other"
+    "no_valid_completion", "not_finished", "unreadable", "ambiguous", "unsafe", "undone", "other"
 ]
 """Why a plan waits, for machines: the scorer reads this, never the free text."""
 WAIT_CODES: tuple[str, ...] = get_args(WaitCode)
@@ -393,7 +393,8 @@ class WaitAction(BaseModel):
         description="Why, as a code: no_valid_completion (the task is set up and no object "
         "present completes it), not_finished (the person is still working), unreadable (an "
         "object that matters cannot be read), ambiguous (what would help is unclear), unsafe "
-        "(acting now would be unsafe), other."
+        "(acting now would be unsafe), undone (the person undid this very assist for this "
+        "expression: it is not proposed again until the expression changes), other."
     )
     reason: str = Field(max_length=500, description="Why no action is taken, in words.")
 
@@ -465,6 +466,7 @@ class DecisionStatus(str, enum.Enum):
     STALE = "stale"  # superseded by a newer human event before the arm moved
     DRY_RUN = "dry_run"  # a plan that acts, grounded and logged; arm.kind = "none" moved nothing
     EXECUTING = "executing"  # recorded before the arm moves; the event's next line is the outcome
+    VETOED = "vetoed"  # the operator said no on the operator page (a veto, or assistance paused)
 
 
 class Outcome(BaseModel):

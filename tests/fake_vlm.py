@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -142,7 +142,7 @@ class _Handler(BaseHTTPRequestHandler):
             if self.path != "/v1/chat/completions":
                 reply = Reply(404, {"error": {"message": f"no route {self.path}"}})
             else:
-                reply = fake.next_reply()
+                reply = fake.next_reply(body)
             if isinstance(reply, Stream):
                 self._stream(reply)
                 return
@@ -221,8 +221,12 @@ class _Server(ThreadingHTTPServer):
 class FakeVLM:
     """``with FakeVLM(replies) as vlm:`` serves ``vlm.base_url`` until the block ends."""
 
-    def __init__(self, replies: Iterable[Reply] = ()) -> None:
+    def __init__(
+        self, replies: Iterable[Reply] = (), responder: Callable[[Any], Reply] | None = None
+    ) -> None:
+        """``responder`` answers (from the request body) once the scripted replies run out."""
         self.replies = list(replies)
+        self.responder = responder
         self.received: list[Received] = []
         self.stopping = threading.Event()
         self._lock = threading.Lock()
@@ -249,11 +253,13 @@ class FakeVLM:
         )
         return path
 
-    def next_reply(self) -> Reply:
+    def next_reply(self, body: Any = None) -> Reply:
         with self._lock:
-            if not self.replies:
-                return Reply(500, {"error": {"message": "the test scripted no more replies"}})
-            return self.replies.pop(0)
+            if self.replies:
+                return self.replies.pop(0)
+        if self.responder is not None:
+            return self.responder(body)
+        return Reply(500, {"error": {"message": "the test scripted no more replies"}})
 
     def count_streamed(self, n: int) -> None:
         with self._lock:

@@ -119,9 +119,11 @@ async def run_loop(
     source: FrameSource | None = None,
     inject: Injector | None = None,
     timeout_s: float = 90.0,
+    prepare: Callable[[Pipeline], object] | None = None,
 ) -> tuple[Pipeline, int]:
     """Build and run the pipeline of ``config_path`` with ``inject(pipeline)`` running beside
-    it (a fault injector; it may end early). Returns the pipeline and its exit code."""
+    it (a fault injector; it may end early). ``prepare(pipeline)`` runs before it starts (to
+    add a stage, as the CLI adds the operator page). Returns the pipeline and its exit code."""
     config: Config = load_config(config_path)
     session = SessionRecorder(session_dir, config, "test")
     pipeline = build_pipeline(
@@ -131,6 +133,8 @@ async def run_loop(
         max_events=max_events,
         state_file=config.supervisor.resolved_state_file(),
     )
+    if prepare is not None:
+        prepare(pipeline)
     injector = asyncio.ensure_future(inject(pipeline)) if inject is not None else None
     try:
         code = await asyncio.wait_for(pipeline.run(), timeout_s)

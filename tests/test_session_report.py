@@ -7,7 +7,6 @@ import fcntl
 import json
 import os
 import select
-import shutil
 import subprocess
 import time
 from collections.abc import Iterator
@@ -26,6 +25,7 @@ from assistd.session.recorder import SessionRecorder
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
 from assistd.types import Decision, DecisionStatus, Outcome, PickAction, PlaceAction, WaitAction
+from tests.browser import CHROMIUM_FLAGS, require_chromium
 
 HOSTILE = "<script>alert('pwned')</script> I will place 5 right of ="
 
@@ -113,40 +113,13 @@ def test_a_page_written_elsewhere_links_its_images_relative_to_itself(tmp_path: 
 # --- headless Chromium: one helper finds (or installs) it, one builds its command line ---
 
 
-def _find_chromium() -> str | None:
-    names = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
-    chosen = os.environ.get("CHROMIUM")  # a browser elsewhere than on PATH
-    return next(filter(None, map(shutil.which, (chosen,) if chosen else names)), None)
-
-
 @pytest.fixture(scope="module")
 def chromium() -> str:
-    """The Chromium binary (``make test`` installs Debian's as root). Missing, the test skips
-    saying so, except in CI, where it must run."""
-    found = _find_chromium()
-    if found is None:
-        message = "Chromium is not installed: apt-get install chromium (make test does, as root)"
-        if os.environ.get("CI"):
-            pytest.fail(message)
-        pytest.skip(message)
-    return found
+    return require_chromium()
 
 
 def _chromium_command(binary: str, profile: Path, *extra: str) -> list[str]:
-    """Headless, sandbox-free, offline: nothing but the page under test is fetched."""
-    return [
-        binary,
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        f"--user-data-dir={profile}",
-        *extra,
-    ]
+    return [binary, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *extra]
 
 
 class _DevTools:

@@ -9,8 +9,10 @@ event-loop lag, payload bytes and planner calls. What each figure means: ``docs/
 
 from __future__ import annotations
 
+import asyncio
 import collections
 import json
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,7 +32,7 @@ from assistd.bench.sim_loop import (
     sim_loop_config,
     work_dir,
 )
-from assistd.config import Config, SimCamera
+from assistd.config import Config, SimCamera, UiConfig
 from assistd.loop.monitor_stage import open_trigger
 from assistd.loop.pipeline import Pipeline, build_pipeline
 from assistd.planning.base import PayloadObject
@@ -47,11 +49,17 @@ async def bench_pipeline(
     trials: int | None = None,
     timeout_s: float | None = None,
     out: Path | None = None,
+    page_fps: float | None = None,
 ) -> dict[str, Any]:
     """Run the loop for ``events`` decisions at ``speed`` (1: real time, 30 FPS), then the
     ``suite``'s decision points (the first ``trials``; 0 skips them) in proposed and always-on
-    mode. ``timeout_s`` (default: 90 s per event) ends a run that stops producing events."""
+    mode. ``timeout_s`` (default: 90 s per event) ends a run that stops producing events.
+    ``page_fps`` serves the operator page with a viewer open on it (``page_viewer``) taking
+    that many live images a second."""
     config = sim_loop_config(scenario=scenario, seed=seed, speed=speed)
+    if page_fps is not None:
+        ui = UiConfig(listen="127.0.0.1:0", image_fps=page_fps)
+        config = config.model_copy(update={"ui": ui})
     load = load_1min()
     with work_dir(out) as work:
         result = await _pipeline_run(config, work / "session", events, timeout_s or 90.0 * events)
@@ -80,8 +88,15 @@ async def _pipeline_run(
     )
     planner = instrument(pipeline, timeline)
     probe = LagProbe(in_flight=timeline.deciding)
+    helpers = [probe.run]
+    viewed: dict[str, int] = {}
+    if config.ui.listen is not None:
+        from assistd.ui.server import add_operator_page  # aiohttp: the ui extra
+
+        add_operator_page(pipeline)
+        helpers.append(lambda: _view_page(pipeline, config.ui.image_fps, viewed))
     started = time.monotonic()
-    code = await run_with(pipeline, probe.run)
+    code = await run_with(pipeline, *helpers)
     wall_s = time.monotonic() - started
 
     def span(times: EventTimes, start: str, end: str) -> float | None:
@@ -142,7 +157,31 @@ async def _pipeline_run(
         "event_dir_bytes": summary([dir_bytes(p) for p in dirs if p.is_dir()], digits=0),
         "planner_calls_per_decision": dict(sorted(collections.Counter(calls).items())),
         "one_planner_call_per_decision": bool(calls) and all(c == 1 for c in calls),
+        "page": None
+        if config.ui.listen is None
+        else {"image_fps": config.ui.image_fps, "answers": viewed, "wall_s": round(wall_s, 1)},
     }
+
+
+async def _view_page(pipeline: Pipeline, fps: float, counts: dict[str, int]) -> None:
+    """Keep a viewer process on the operator page while the loop runs; its answer counts go
+    to ``counts`` when it is stopped."""
+    while pipeline.state.ui_url is None:  # noqa: ASYNC110 - set by the ui stage, no event
+        await asyncio.sleep(0.05)
+    viewer = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "assistd.bench.page_viewer",
+        pipeline.state.ui_url,
+        str(fps),
+        stdout=asyncio.subprocess.PIPE,
+    )
+    try:
+        await asyncio.Event().wait()
+    finally:
+        viewer.terminate()
+        out, _ = await viewer.communicate()
+        counts.update(json.loads(out or b"{}"))
 
 
 async def calls_per_decision_point(

@@ -136,6 +136,14 @@ def format_pipeline(r: dict[str, Any]) -> str:
         f"planner calls per decision: {r['planner_calls_per_decision']}, exactly one each: "
         f"{r['one_planner_call_per_decision']}"
     ]
+    page = r.get("page")
+    if page:
+        answers = page["answers"]
+        lines.append(
+            f"operator page open at {page['image_fps']:g} images/s: "
+            f"{answers.get('live', 0)} live images, {answers.get('state', 0)} state updates, "
+            f"{answers.get('event_images', 0)} event images, {answers.get('errors', 0)} errors"
+        )
     points = r.get("calls_per_decision_point")
     if points:
         for mode in ("proposed", "always_on"):
@@ -270,6 +278,16 @@ def bench_pipeline_cmd(
     out: Annotated[
         Path | None, typer.Option(help="Keep the session and trials here (default: a temp dir).")
     ] = None,
+    ui: Annotated[
+        float | None,
+        typer.Option(
+            "--ui",
+            metavar="FPS",
+            help="Serve the operator page with a viewer on it taking FPS live images a second.",
+            min=0.1,
+            max=30.0,
+        ),
+    ] = None,
 ) -> None:
     """The closed loop, zero-latency planner: overhead to the arm, loop lag, payload, calls."""
     from assistd.bench.pipeline import bench_pipeline
@@ -283,6 +301,7 @@ def bench_pipeline_cmd(
             suite=suite,
             trials=trials,
             out=out,
+            page_fps=ui,
         ),
         json_out,
         format_pipeline,

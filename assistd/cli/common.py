@@ -3,8 +3,9 @@ the model key check and the options several commands take."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import Annotated, Any, NoReturn
 
 import typer
 
@@ -48,9 +49,9 @@ def _fail(exc: AssistdError) -> NoReturn:
     raise typer.Exit(2 if _is_bad_input(exc) else 1)
 
 
-def _load(path: Path) -> Config:
+def _load(path: Path, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Config:
     try:
-        return load_config(path)
+        return load_config(path, overrides)
     except AssistdError as exc:
         _fail(exc)
 

@@ -22,6 +22,7 @@ from assistd.cli.common import (
 )
 from assistd.config import Config, RecordingCamera
 from assistd.errors import AssistdError, ConfigError, RecordingError
+from assistd.logs import register_secret
 from assistd.types import Decision
 
 
@@ -56,13 +57,22 @@ def run(
         ),
     ] = None,
     rerun: RerunOption = None,
+    ui: Annotated[
+        str | None,
+        typer.Option(
+            "--ui",
+            metavar="HOST:PORT",
+            help="Serve the operator page there (live view, Stop, Veto, Pause; ui.listen). "
+            "Any address but localhost needs a token (ASSISTD_UI_TOKEN or ui.token_file).",
+        ),
+    ] = None,
 ) -> None:
     """Run the daemon on the camera, arm and planner of a config file until stopped.
 
     SIGINT/SIGTERM stop it cleanly: the arm first, then the pipeline, then the session is
     flushed. Under systemd (Type=notify) it reports READY, WATCHDOG and STATUS.
     """
-    cfg = _load(config)
+    cfg = _load(config, {"ui": {"listen": ui}} if ui is not None else None)
     _setup_logging(cfg)
     code = _run_pipeline(cfg, "run", session_dir, duration, rerun=rerun, max_events=max_events)
     raise typer.Exit(code)
@@ -229,6 +239,7 @@ def _run_pipeline(
         return 0
 
     _check_key(cfg)
+    _check_operator_page(cfg)
     session: SessionRecorder | None = None
     try:
         calibration = load_for_run(cfg)  # read once, passed to every part of the run
@@ -263,6 +274,10 @@ def _run_pipeline(
             rerun_path=rerun,
             calibration=calibration,
         )
+        if cfg.ui.listen is not None:
+            from assistd.ui.server import add_operator_page
+
+            add_operator_page(pipeline)
     except (AssistdError, OSError) as exc:
         error = exc if isinstance(exc, AssistdError) else ConfigError(str(exc))
         if session is not None:  # it must not stay "running"
@@ -318,6 +333,28 @@ def _run_pipeline(
         if _is_bad_input(pipeline.supervisor.failure_error):
             return 2
     return code
+
+
+def _check_operator_page(cfg: Config) -> None:
+    """Before anything starts: the page can be served as ``[ui]`` says (its library is
+    installed, its address parses, a token is there where one is needed), else one line."""
+    if cfg.ui.listen is None:
+        return
+    try:
+        from assistd.ui.server import page_token
+    except ImportError as exc:
+        _fail(
+            ConfigError(
+                f"ui.listen: the operator page needs aiohttp ({exc.name} is not installed): "
+                "pip install 'assistd[ui]'"
+            )
+        )
+    try:
+        token = page_token(cfg.ui)
+    except ConfigError as exc:
+        _fail(exc)
+    if token is not None:
+        register_secret(token.get_secret_value())
 
 
 def record(

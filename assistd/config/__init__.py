@@ -16,6 +16,7 @@ from assistd.config.api_key import (
     DEFAULT_API_KEY_ENV,
     describe_api_key,
     resolve_api_key,
+    resolve_secret,
 )
 from assistd.config.handeye import (
     HandEyeConfig,
@@ -52,6 +53,8 @@ from assistd.config.sections import (
     SessionConfig,
     SimCamera,
     SupervisorConfig,
+    UiConfig,
+    parse_listen,
 )
 
 __all__ = [
@@ -78,12 +81,15 @@ __all__ = [
     "SessionConfig",
     "SimCamera",
     "SupervisorConfig",
+    "UiConfig",
     "default_state_file",
     "describe_api_key",
     "effective_config",
     "load_config",
     "parse_config",
+    "parse_listen",
     "resolve_api_key",
+    "resolve_secret",
     "state_file_candidates",
     "unset_variables",
 ]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -78,8 +79,11 @@ def parse_config(data: dict[str, Any], source: str, base_dir: Path | None = None
         raise ConfigError("\n".join(lines)) from exc
 
 
-def load_config(path: Path | str) -> Config:
-    """Read and validate a TOML config file."""
+def load_config(
+    path: Path | str, overrides: Mapping[str, Mapping[str, Any]] | None = None
+) -> Config:
+    """Read and validate a TOML config file; ``overrides`` (section → key → value, from the
+    command line) replace the file's keys before validation."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -95,6 +99,10 @@ def load_config(path: Path | str) -> Config:
         raise ConfigError(f"{path}: not valid TOML: arrays or tables nested too deeply") from None
     except ValueError as exc:  # e.g. an integer past Python's digit limit
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    for section, values in (overrides or {}).items():
+        table = data.setdefault(section, {})
+        if isinstance(table, dict):
+            table.update(values)
     try:
         return parse_config(data, str(path), base_dir=path.resolve().parent)
     except RecursionError:  # nested just below the parser's limit, too deep for validation

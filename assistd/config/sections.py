@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from assistd.config.api_key import DEFAULT_API_KEY_ENV
+from assistd.config.api_key import DEFAULT_API_KEY_ENV, DEFAULT_UI_TOKEN_ENV
 from assistd.config.handeye import HandEyeConfig
 from assistd.config.paths import (
     ConfigPath,
@@ -252,6 +252,10 @@ class PlannerConfig(Section):
     """Planner queries after an executed plan fails verification past the arm's own retries:
     the planner is told what was tried and what verification saw, on a fresh I⁺."""
     replay_session: ConfigPath | None = None
+    confirm: Literal["never", "ui"] = "never"
+    """``ui``: a validated plan waits for OK on the operator page (``[ui]``) before the arm
+    moves; without one within ``confirm_timeout_s`` it becomes a wait (``not_confirmed``)."""
+    confirm_timeout_s: PositiveSeconds = 30.0
 
     @model_validator(mode="after")
     def _no_credentials_in_base_url(self) -> PlannerConfig:
@@ -362,9 +366,66 @@ class SessionConfig(Section):
         return Path.home() / ".local" / "share" / "assistd"
 
 
+class MemoryConfig(Section):
+    """The assist memory (:mod:`assistd.session.assist_memory`): what the robot did and what
+    the person undid, kept in the session's ``memory.jsonl`` and told to the planner."""
+
+    enabled: bool = True
+    """Keep the memory (and restore it from the session directory); false: every event is
+    planned as if nothing had happened before."""
+    max_entries: int = Field(default=200, ge=1, le=100_000)
+    """Records kept (in memory, and on disk once the file is compacted)."""
+    history_in_request: bool = True
+    """Tell the model the recent history (a short text in the request); the policy below
+    holds either way."""
+    history_items: int = Field(default=6, ge=1, le=50)
+    """Most lines of history in a request."""
+    history_max_chars: int = Field(default=800, ge=200, le=8000)
+    """Most characters of history text in a request."""
+    after_undo: Literal["do_not_repeat", "allow"] = "do_not_repeat"
+    """After the person undid an assist, ``do_not_repeat`` waits (code ``undone``) instead of
+    proposing the same symbol for the same expression again, until the expression changes;
+    ``allow`` only tells the planner."""
+    undo_distance_mm: float = Field(default=20.0, gt=0, le=200)
+    """A placed block found further than this from where the robot put it has been moved."""
+
+
 class LoggingConfig(Section):
     level: Literal["debug", "info", "warning", "error"] = "info"
     format: Literal["console", "json"] = "console"
+
+
+class UiConfig(Section):
+    """The operator page (:mod:`assistd.ui`), served from the daemon's own event loop."""
+
+    listen: str | None = None
+    """``HOST:PORT`` to serve the page on (``assistd run --ui`` sets it); None: no page."""
+    token_env: str = DEFAULT_UI_TOKEN_ENV
+    """The environment variable holding the page's token; when set, it wins over
+    ``token_file``. Needed to serve on any address but localhost."""
+    token_file: KeyFilePath | None = None
+    """A file holding only the token, e.g. the systemd credential
+    ``${CREDENTIALS_DIRECTORY}/ui_token``."""
+    image_fps: float = Field(default=5.0, gt=0, le=30)
+    """Most live images per second the page is sent."""
+    activity_s: PositiveSeconds = 20.0
+    """How much of ρ(t) the page plots."""
+
+    @field_validator("listen")
+    @classmethod
+    def _host_port(cls, value: str | None) -> str | None:
+        if value is not None:
+            parse_listen(value)
+        return value
+
+
+def parse_listen(value: str) -> tuple[str, int]:
+    """``HOST:PORT`` (``[::1]:8080`` for IPv6) as (host, port); ValueError naming the form."""
+    host, sep, port = value.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"{value!r} is not HOST:PORT (e.g. 127.0.0.1:8080)")
+    return host, int(port)
 
 
 class SupervisorConfig(Section):
@@ -394,6 +455,17 @@ class Config(Section):
     calibration: CalibrationConfig = CalibrationConfig()
     safety: SafetyConfig = SafetyConfig()
     session: SessionConfig = SessionConfig()
+    memory: MemoryConfig = MemoryConfig()
     logging: LoggingConfig = LoggingConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
     handeye: HandEyeConfig = HandEyeConfig()
+    ui: UiConfig = UiConfig()
+
+    @model_validator(mode="after")
+    def _confirm_needs_the_page(self) -> Config:
+        if self.planner.confirm == "ui" and self.ui.listen is None:
+            raise ConfigError(
+                'planner.confirm = "ui" needs the operator page: set ui.listen '
+                "(or pass --ui HOST:PORT to assistd run)"
+            )
+        return self

@@ -35,14 +35,17 @@ import dataclasses
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, TypedDict
+from typing import TYPE_CHECKING, Any, Protocol, TypedDict, TypeVar
 
 from assistd.channels import Channel
 from assistd.errors import AssistdError, ChannelClosed
 from assistd.logs import get_logger
+from assistd.loop.decision_text import describe_actions
+from assistd.loop.operator import LastEvent, Operator, Verdict
 from assistd.perception.early_parse import Lookahead
 from assistd.perception.premotion_check import moved_since
 from assistd.planning.base import (
+    POST_MARKED,
     FailedAttempt,
     Mode,
     Planner,
@@ -68,6 +71,14 @@ if TYPE_CHECKING:
     from typing_extensions import Unpack  # typing's from Python 3.11
 
 log = get_logger("assistd.controller")
+T = TypeVar("T")
+
+_NOT_GO = {
+    Verdict.VETOED: (DecisionStatus.VETOED, "vetoed on the operator page"),
+    Verdict.PAUSED: (DecisionStatus.VETOED, "assistance is paused on the operator page"),
+    Verdict.NOT_CONFIRMED: (DecisionStatus.WAITED, "not_confirmed: no OK on the operator page"),
+}
+"""How a plan the operator did not let go is recorded."""
 
 
 class Parser(Protocol):
@@ -214,6 +225,7 @@ class Controller:
         busy_timeout_s: float = 30.0,
         replan_on_failure: int = 0,
         on_event_done: Callable[[str], None] = lambda e: None,
+        operator: Operator | None = None,
     ) -> None:
         self.events = events
         self.gate = gate
@@ -231,7 +243,8 @@ class Controller:
         self.replan_on_failure = replan_on_failure
         self.on_event_done = on_event_done
         """Called with an event's ID once all its decisions are recorded (its re-plans')."""
-        """Planner queries after an executed plan fails verification (``_replan``)."""
+        self.operator = operator or Operator()
+        """The operator page's veto, confirmation, pause and stop (inert without a page)."""
         self.lookahead = Lookahead(parser)
         self.stats = ControllerStats()
         self.planner_status = "unknown"
@@ -287,6 +300,7 @@ class Controller:
         self._disk_may_run.clear()
         log_ = log.bind(event_id=snapshot.event_id)
         self.on_phase("planning")
+        self.operator.begin(snapshot.event_id)
         try:
             event, payload = await self._prepare(snapshot)
         except (AssistdError, ValueError) as exc:
@@ -295,6 +309,7 @@ class Controller:
                 snapshot.event_id, DecisionStatus.REJECTED, started, reason=f"parse: {exc}"
             )
             return None
+        self.operator.seen(LastEvent(event.event_id, snapshot.pre, payload.image(POST_MARKED)))
         self._write(self.sink.event(event, payload))
         result, newer = await self._plan_or_newer(event, payload)
         if newer is not None:
@@ -330,6 +345,30 @@ class Controller:
             )
             return None, None
         assert result.plan is not None
+        if self.operator.confirm == "ui":
+            self.on_phase("confirming")
+        verdict, newer = await self._or_newer(
+            self.operator.approve(
+                snapshot.event_id, describe_actions(result.plan.goal, result.plan.actions)
+            )
+        )
+        if newer is not None:
+            await self._superseded(snapshot.event_id, started, newer, replan_of=replan_of)
+            return newer, None
+        if verdict is not Verdict.GO:
+            status, reason = _NOT_GO[verdict or Verdict.VETOED]
+            if verdict is Verdict.NOT_CONFIRMED:
+                reason += f" within {self.operator.confirm_timeout_s:g} s"
+            log_.info("plan not let go by the operator", verdict=str(verdict))
+            await self._record(
+                snapshot.event_id,
+                status,
+                started,
+                result=result,
+                reason=reason,
+                replan_of=replan_of,
+            )
+            return None, None
         why = await self._recheck(event, result.plan)
         if why:
             self.stats.stale_on_recheck += 1
@@ -410,6 +449,7 @@ class Controller:
         log.info("re-planning after a failed execution", event_id=snapshot.event_id,
                  failure=act.outcome.failure)  # fmt: skip
         self.on_phase("planning")
+        self.operator.begin(snapshot.event_id)
         sub = Event(snapshot, act.after_map)
         failed = FailedAttempt(f"{original}-r{n - 1}" if n > 1 else original, plan, act.outcome)
         payload = await asyncio.to_thread(self.payloads, snapshot, act.after_map, self.mode)
@@ -478,23 +518,30 @@ class Controller:
                 return await self._plan(request), None
             finally:
                 self.gate.resume()
-        planning = asyncio.create_task(self._plan(request), name=f"plan {event.event_id}")
+        return await self._or_newer(self._plan(request))
+
+    async def _or_newer(
+        self, work: Coroutine[Any, Any, T]
+    ) -> tuple[T | None, EventSnapshot | None]:
+        """``work``'s result, unless a newer event arrives first: then ``work`` is cancelled
+        and the newer snapshot returned (the plan in hand is stale)."""
+        working = asyncio.create_task(work)
         newer = asyncio.create_task(self.events.get(), name="next event")
         try:
-            await asyncio.wait({planning, newer}, return_when=asyncio.FIRST_COMPLETED)
+            await asyncio.wait({working, newer}, return_when=asyncio.FIRST_COMPLETED)
         except asyncio.CancelledError:
-            planning.cancel()
+            working.cancel()
             newer.cancel()
             raise
         if newer.done() and newer.exception() is None:
-            planning.cancel()
-            await asyncio.gather(planning, return_exceptions=True)
+            working.cancel()
+            await asyncio.gather(working, return_exceptions=True)
             return None, newer.result()
         # Channel.get() takes nothing before it returns, so cancelling it loses no event; a
-        # closed channel (the source ended) leaves the plan to finish.
+        # closed channel (the source ended) leaves the work to finish.
         newer.cancel()
         await asyncio.gather(newer, return_exceptions=True)
-        return await planning, None
+        return await working, None
 
     async def _plan(self, request: PlanRequest) -> PlanResult:
         result = await self.planner.plan(request)
@@ -538,11 +585,23 @@ class Controller:
         self.gate.pause()
         self._acting = True  # until the next event: tells _interrupted the arm had its turn
         self._disk_may_run.set()
+        motion = asyncio.create_task(self.actuator.act(plan, event.object_map, event))
+        self.operator.moving(motion)
         try:
-            return await self.actuator.act(plan, event.object_map, event)
+            await asyncio.wait({motion})
+        except asyncio.CancelledError:  # the daemon is stopping: so is the robot phase
+            motion.cancel()
+            await asyncio.gather(motion, return_exceptions=True)
+            raise
         finally:
+            self.operator.moving(None)
             self.gate.resume()
             self.on_phase("monitoring")
+        if motion.cancelled():  # Stop on the operator page: the arm was stopped first
+            log.warning("robot phase stopped on the operator page", event_id=event.event_id)
+            detail = "stopped on the operator page (assistance paused)"
+            return ActResult(Outcome(verified=False, attempts=1, failure="Stopped", detail=detail))
+        return motion.result()
 
     async def _record(
         self, event_id: str, status: DecisionStatus, started: float, **details: Unpack[_Details]
@@ -550,6 +609,7 @@ class Controller:
         await self._written()
         if self._undecided is not None and self._undecided[0] == event_id:
             self._undecided = None
+        self.operator.done(event_id)
         decision = self._decision(event_id, status, started, **details)
         self.stats.add(decision)
         await self.sink.decision(decision)

@@ -8,6 +8,7 @@ something plans.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -43,6 +44,7 @@ def build_controller(
     max_events: int | None,
 ) -> Controller:
     """The decision stage and everything it drives: parser, planner, robot phase, sinks."""
+    from assistd.loop.assist_recall import AssistRecall
     from assistd.loop.controller import Controller, NullSink
     from assistd.loop.robot_phase import RobotPhase
     from assistd.loop.session_sink import SessionEventSink
@@ -63,6 +65,14 @@ def build_controller(
     planner = open_planner(config, ground_check=ground_check, calibration=calibration)
     assert planner is not None  # planner.kind != "none"
     fallback = _fallback_planner(config, calibration, ground_check)
+    # The assist memory: each payload carries the history (an undo is noticed there), each
+    # decision is recorded (assistd.loop.assist_recall); None with memory.enabled = false.
+    recall = AssistRecall.from_config(
+        config,
+        calibration,
+        pipeline.session.root if pipeline.session is not None else None,
+        ground=lambda plan, objects, k: phase.grounder(k).ground(plan, objects),
+    )
 
     def payloads(snapshot: EventSnapshot, objects: ObjectMap, mode: str) -> PlannerPayload:
         pre = snapshot.pre if mode in ("proposed",) else None
@@ -70,9 +80,12 @@ def build_controller(
         crop = None
         if config.perception.payload_crop == "workspace":
             crop = workspace_roi(calibration, snapshot.post.intrinsics)
-        return build_payload(
+        payload = build_payload(
             snapshot.post, objects, config.perception, pre=pre, clip=clip, crop=crop
         )
+        if recall is None:
+            return payload
+        return dataclasses.replace(payload, history=recall.history(snapshot, objects))
 
     def on_event(snapshot: EventSnapshot) -> None:
         event_log.write(snapshot)
@@ -105,6 +118,8 @@ def build_controller(
         if pipeline.rerun is not None:
             frame = tap.latest()
             pipeline.rerun.decision(frame.timestamp if frame else 0.0, decision)
+        if recall is not None:
+            recall.decided(decision)
         if on_decision is not None:
             on_decision(decision)
 
@@ -136,6 +151,7 @@ def build_controller(
         on_phase=lambda phase: _on_phase(pipeline, phase),
         replan_on_failure=config.planner.replan_on_failure,
         on_event_done=event_done,
+        operator=pipeline.operator,
     )
     pipeline.controller = controller
     return controller

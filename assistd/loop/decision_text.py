@@ -1,14 +1,17 @@
-"""One readable line per decision, for the daemon's state file and ``assistd run``'s output."""
+"""One readable line per plan and per decision, for the daemon's state file, the operator page
+and ``assistd run``'s output."""
 
 from __future__ import annotations
 
-from assistd.types import Decision, DecisionStatus, PickAction, PlaceAction
+from collections.abc import Sequence
+
+from assistd.types import Action, Decision, DecisionStatus, PickAction, PlaceAction
 
 
-def describe_decision(decision: Decision) -> str:
-    """One readable line: what was decided, and what verification found."""
+def describe_actions(goal: str | None, actions: Sequence[Action]) -> str:
+    """A plan in words: ``goal: pick 4, place right of 5``."""
     parts: list[str] = []
-    for action in decision.actions:
+    for action in actions:
         if isinstance(action, PickAction):
             parts.append(f"pick {action.target_id}")
         elif isinstance(action, PlaceAction):
@@ -16,8 +19,12 @@ def describe_decision(decision: Decision) -> str:
         else:
             parts.append(f"wait ({action.reason})")
     text = ", ".join(parts) or "-"
-    if decision.goal:
-        text = f"{decision.goal}: {text}"
+    return f"{goal}: {text}" if goal else text
+
+
+def describe_decision(decision: Decision) -> str:
+    """One readable line: what was decided, and what verification found."""
+    text = describe_actions(decision.goal, decision.actions)
     if decision.rejection_reason and decision.status.value != "waited":
         text += f" [{decision.rejection_reason}]"
     outcome = decision.verification

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import functools
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
@@ -55,6 +56,20 @@ class FrameStats:
         return self.frames / elapsed if elapsed > 0 else 0.0
 
 
+@dataclass
+class ActivityTrace:
+    """The last ``seconds`` of ρ(t) and the monitor's phase, for the operator page: (frame
+    time, ρ or None while gated, phase name) per frame."""
+
+    seconds: float = 20.0
+    samples: deque[tuple[float, float | None, str]] = field(default_factory=deque)
+
+    def add(self, t: float, rho: float | None, phase: str) -> None:
+        self.samples.append((t, rho, phase))
+        while self.samples and self.samples[0][0] < t - self.seconds:
+            self.samples.popleft()
+
+
 class Trigger(Protocol):
     """The event monitor or the always-on baseline: frames in, snapshots out."""
 
@@ -75,6 +90,7 @@ async def monitor_frames(
     tap: FrameTap | None = None,
     watch: HumanWatch | None = None,
     prefetch: Callable[[Frame], None] | None = None,
+    activity: ActivityTrace | None = None,
 ) -> None:
     """Feed every frame to the trigger in a worker thread (it is CPU-bound) and forward the
     snapshots it emits; the events channel never drops, so a slow consumer holds this back.
@@ -88,10 +104,16 @@ async def monitor_frames(
         if watch is not None and watch.active:
             await asyncio.to_thread(watch.feed, frame)
         snapshot = await asyncio.to_thread(trigger.feed, frame)
-        if rerun is not None:
-            sample = getattr(trigger, "last_sample", None)
-            if sample is not None:
-                rerun.activity(frame.timestamp, sample.rho, sample.intrusion)
+        sample = getattr(trigger, "last_sample", None)
+        if activity is not None:
+            phase = getattr(trigger, "phase", None)
+            activity.add(
+                frame.timestamp,
+                None if sample is None else float(sample.rho),
+                "always_on" if phase is None else str(getattr(phase, "value", phase)),
+            )
+        if rerun is not None and sample is not None:
+            rerun.activity(frame.timestamp, sample.rho, sample.intrusion)
             if snapshot is not None:
                 await asyncio.to_thread(rerun.event, snapshot)
         if snapshot is not None:

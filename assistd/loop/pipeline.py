@@ -31,7 +31,14 @@ from assistd.geometry.calibration import Calibration, load_for_run
 from assistd.logs import get_logger
 from assistd.loop.controller_wiring import build_controller
 from assistd.loop.latest_frame import FrameTap
-from assistd.loop.monitor_stage import FrameStats, Trigger, monitor_frames, open_trigger
+from assistd.loop.monitor_stage import (
+    ActivityTrace,
+    FrameStats,
+    Trigger,
+    monitor_frames,
+    open_trigger,
+)
+from assistd.loop.operator import Operator
 from assistd.loop.supervisor import Crash, Stage, Supervisor
 from assistd.session.recorder import SessionRecorder
 from assistd.sources.base import FrameSource
@@ -88,6 +95,10 @@ class Pipeline:
     rerun: RerunLog | None = None
     decisions: list[Decision] = field(default_factory=list)
     controller: Controller | None = None
+    tap: FrameTap = field(default_factory=FrameTap)
+    """The newest frame (the operator page's live view, the controller's re-check)."""
+    activity: ActivityTrace = field(default_factory=ActivityTrace)
+    operator: Operator = field(default_factory=Operator)
 
     def publish_state(self, phase: str | None = None) -> None:
         """Update the operator-visible state; cheap, so it runs on the loop."""
@@ -214,7 +225,11 @@ def build_pipeline(
         if not planning and max_events is not None and len(pipeline.event_records) >= max_events:
             supervisor.request_stop(f"--max-events {max_events} reached")
 
-    tap = FrameTap()
+    tap = pipeline.tap
+    pipeline.activity.seconds = config.ui.activity_s
+    pipeline.operator = Operator(
+        config.planner.confirm, config.planner.confirm_timeout_s, stop_arm=arm.stop
+    )
     watch = HumanWatch(config.monitor.intrusion_mm)
 
     def prefetch(frame: Frame) -> None:
@@ -235,7 +250,16 @@ def build_pipeline(
         Stage(
             "monitor",
             lambda: monitor_frames(
-                frames, events, trigger, stats, log_every_s, rerun, tap, watch, prefetch
+                frames,
+                events,
+                trigger,
+                stats,
+                log_every_s,
+                rerun,
+                tap,
+                watch,
+                prefetch,
+                pipeline.activity,
             ),
         )
     )

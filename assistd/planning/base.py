@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol, get_args
 
+from assistd.planning.history import AssistHistory
 from assistd.types import DecisionStatus, Event, Outcome, Plan, WaitAction
 
 Mode = Literal["proposed", "post_only", "always_on", "request_driven"]
@@ -77,6 +78,10 @@ class PlannerPayload:
     failed: FailedAttempt | None = None
     """Set for a re-plan: the plan executed for this interaction and what verification saw
     (told to the model, recorded in the event folder)."""
+    history: AssistHistory | None = None
+    """The robot's recent assists and what the person undid (:mod:`assistd.planning.history`),
+    when the assist memory is on: told to the model, honoured by the undo policy, recorded in
+    the event folder."""
 
     def image(self, label: str) -> bytes | None:
         return next((data for name, data in self.images if name == label), None)

@@ -10,10 +10,14 @@ Files (all UTF-8 text):
 ``reask.md``                       the follow-up after an unusable answer (``{reason}``)
 ``replan.md``                      the note of a re-plan after a failed execution (``{plan}``:
                                    the actions executed, ``{outcome}``: what verification saw)
+``history.md``                     the note carrying the robot's recent assists and what the
+                                   person undid (``{history}``, :mod:`assistd.planning.history`);
+                                   a folder without one uses the shipped note
 ``user.toml``                      captions and framing of the user message
 
 The user message interleaves captions and images (base64 JPEG data URLs), then lists every
-object ID with its anchor as JSON, then (request_driven) the instruction.
+object ID with its anchor as JSON, then (request_driven) the instruction, then the notes of a
+re-plan and of the assist history when there are any.
 
 The prompt version of a mode is a hash of everything the model is told that is not the event
 itself: the rendered system prompt (schema included), the user-message framing, the
@@ -99,6 +103,7 @@ class PromptSet:
     replan_template: str
     user: dict[str, str]
     directory: Path
+    history_template: str = "{history}"
 
     @classmethod
     def load(cls, directory: Path | None = None) -> PromptSet:
@@ -125,7 +130,14 @@ class PromptSet:
             raise ConfigError(f"{user_path}: missing text for {', '.join(missing)}")
         user = {k: str(user_data[k]) for k in _USER_KEYS}
         instruction = _read(root / "request_driven_instruction.txt")
-        return cls(system, blocks, instruction, reask, replan, user, root)
+        # Optional, so that a prompt folder written before the assist memory still loads.
+        history_path = root / "history.md"
+        if not history_path.is_file():
+            history_path = DEFAULT_DIR / "history.md"
+        history = _read(history_path)
+        if "{history}" not in history:
+            raise ConfigError(f"{history_path}: the placeholder {{history}} is missing")
+        return cls(system, blocks, instruction, reask, replan, user, root, history)
 
     # --- text ---------------------------------------------------------------------------
 
@@ -143,6 +155,7 @@ class PromptSet:
             "instruction": self.instruction if mode == "request_driven" else "",
             "reask": self.reask_template,
             "replan": self.replan_template,
+            "history": self.history_template,
         }
         canonical = json.dumps(material, sort_keys=True, ensure_ascii=False)
         return hashlib.sha256(canonical.encode("utf-8")).hexdigest()[:16]
@@ -168,9 +181,11 @@ class PromptSet:
         *,
         image_detail: str | None = None,
         failed: tuple[str, str] | None = None,
+        history: str = "",
     ) -> list[Message]:
         """The chat messages of the first question for one event; ``failed`` (the executed
-        actions, what verification saw) makes it a re-plan."""
+        actions, what verification saw) makes it a re-plan; ``history`` (the text of an
+        :class:`~assistd.planning.history.AssistHistory`) is told in its note."""
         parts: list[dict[str, Any]] = []
         for index, (label, jpeg) in enumerate(images):
             parts.append({"type": "text", "text": self._caption(mode, label, index, len(images))})
@@ -188,6 +203,10 @@ class PromptSet:
             plan, outcome = failed
             note = self.replan_template.replace("{plan}", plan).replace("{outcome}", outcome)
             parts.append({"type": "text", "text": note})
+        if history:
+            parts.append(
+                {"type": "text", "text": self.history_template.replace("{history}", history)}
+            )
         parts.append({"type": "text", "text": self.user["closing"]})
         return [
             {"role": "system", "content": self.system_prompt(mode)},

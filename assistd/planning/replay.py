@@ -32,6 +32,7 @@ from assistd.errors import SessionError
 from assistd.logs import get_logger
 from assistd.planning.base import PlanRequest, PlanResult
 from assistd.planning.prompts import PromptSet
+from assistd.planning.undo_policy import enforce_undo_policy
 from assistd.planning.validate import GroundCheck, Limits, validate_plan
 from assistd.planning.vlm_planner import VlmPlanner, legacy_answer
 
@@ -193,7 +194,7 @@ class ReplayPlanner:
                 )
             if record["kind"] == "vlm":
                 return await self._replay_vlm(request, record)
-            return self._replay_answer(request, record)
+            return enforce_undo_policy(self._replay_answer(request, record), request)
         except Exception as exc:  # the planner stage never raises: a bug becomes a rejection
             log.exception("replay failed", event_id=request.event_id, source=self.source)
             return self._reject(request, f"replay error: {type(exc).__name__}: {exc}")

@@ -29,6 +29,10 @@ map alone:
    ``unreadable``, ``ambiguous`` (two ``=``, not an expression), ``other`` (already complete,
    or a right-hand side that does not begin the result). A right-hand side that begins the
    result (a digit the person put down, a placement verification lost track of) is completed.
+5. **The person's undo.** A plan that would place a symbol the person took back for the
+   expression the work area still reads (the payload's assist history, ``[memory]``'s
+   ``after_undo = "do_not_repeat"``) becomes a wait coded ``undone``, its reason naming the
+   undone assist (:func:`~assistd.planning.history.repeated_undo`).
 
 The mode changes nothing here: the rules read T⁺ only, never the images, so all four modes
 get the same decision (the mode is still recorded with it).
@@ -50,9 +54,9 @@ from assistd.geometry.calibration_schema import Rect
 from assistd.logs import get_logger
 from assistd.planning.arith import ExpressionError, evaluate, normalise, spell
 from assistd.planning.base import PlanRequest, PlanResult
+from assistd.planning.history import repeated_undo, undone_wait
 from assistd.planning.validate import GroundCheck, Limits, Validation, validate_plan
 from assistd.types import (
-    Event,
     ObjectInstance,
     ObjectMap,
     PickAction,
@@ -299,8 +303,20 @@ class RulesPlanner:
             chosen.append(block)
         return chosen
 
-    def _decide_checked(self, event: Event) -> tuple[Plan, Validation]:
+    def _decide_checked(self, request: PlanRequest) -> tuple[Plan, Validation]:
+        event = request.event
         plan = self.decide(event.object_map)
+        repeated = repeated_undo(plan, event.object_map, request.payload.history)
+        if repeated is not None:
+            entry, symbol = repeated
+            log.info(
+                "not repeating an undone assist",
+                event_id=request.event_id,
+                symbol=symbol,
+                expression=entry.expression,
+                undone_at=entry.event_id,
+            )
+            plan = undone_wait(entry, symbol, plan)
         validation = validate_plan(
             plan, event.object_map, limits=self.limits, ground_check=self.ground_check
         )
@@ -310,7 +326,7 @@ class RulesPlanner:
         start = time.monotonic()
         try:
             # Off the event loop: validation grounds the plan (inverse kinematics, ~15 ms).
-            plan, validation = await asyncio.to_thread(self._decide_checked, request.event)
+            plan, validation = await asyncio.to_thread(self._decide_checked, request)
             answer = plan.model_dump_json()
             accepted, reason = (
                 validation.plan,

@@ -35,6 +35,7 @@ from assistd.planning.base import (
 )
 from assistd.planning.contract import plan_json_schema
 from assistd.planning.prompts import PromptSet, elide_images
+from assistd.planning.undo_policy import enforce_undo_policy
 from assistd.planning.validate import (
     GroundCheck,
     Limits,
@@ -159,6 +160,8 @@ class VlmPlanner:
             log.exception("planner failed", event_id=request.event_id, planner=self.name)
             reason = f"planner error: {type(exc).__name__}: {exc}"
             result = self._result(decision, None, reason)
+        # After validation, whatever the model was told: an undone assist is not repeated.
+        result = enforce_undo_policy(result, request)
         log.info(
             "planned",
             event_id=request.event_id,
@@ -185,8 +188,14 @@ class VlmPlanner:
         _check_objects(request.payload, request)
         detail = self.config.image_detail if self.config.provider == "openai" else None
         failed = request.payload.failed.describe() if request.payload.failed else None
+        history = request.payload.history
         messages = self.prompts.messages(
-            request.mode, images, request.payload.objects, image_detail=detail, failed=failed
+            request.mode,
+            images,
+            request.payload.objects,
+            image_detail=detail,
+            failed=failed,
+            history=history.text() if history is not None and history.tell_model else "",
         )
         schema = plan_json_schema()
         deadline = decision.start + self.config.deadline_s

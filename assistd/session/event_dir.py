@@ -14,6 +14,8 @@ re-plans::
                       symbol, symbol_confidence, symbol_could_be (unread: what it may be;
                       null or absent: anything)
     masks.npz         the instance masks, ``id_<n>`` → bool H×W (optional)
+                      (and ``assist_history``: what the assist memory told the planner,
+                      absent in folders written before it or with ``memory.enabled`` off)
     request.json      the planner's request(s), images elided to size and digest
     response.json     the planner's raw record (what the replay planner plays back)
     plan.json         the validated plan or the rejection, with the call totals
@@ -46,6 +48,7 @@ from assistd.planning.base import (
     PlannerPayload,
     PlanResult,
 )
+from assistd.planning.history import AssistHistory
 from assistd.session.layout import read_json_object
 from assistd.storage import write_image, write_json
 from assistd.types import (
@@ -188,6 +191,8 @@ def write_event_dir(
             "plan": payload.failed.plan.model_dump(mode="json"),
             "outcome": payload.failed.outcome.model_dump(mode="json"),
         }
+    if payload.history is not None:
+        meta["assist_history"] = payload.history.as_json()
     write_json(path / EVENT_FILE, meta, ensure_ascii=False)
     return path
 
@@ -371,7 +376,9 @@ def read_event_dir(path: Path) -> EventDir:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise SessionError(f"{path / EVENT_FILE}: {type(exc).__name__}: {exc}") from exc
-    payload = PlannerPayload(tuple(images), payload_objects, _failed_attempt(path, meta))
+    payload = PlannerPayload(
+        tuple(images), payload_objects, _failed_attempt(path, meta), _assist_history(path, meta)
+    )
     return EventDir(path, Event(snapshot, object_map), payload, meta)
 
 
@@ -388,3 +395,15 @@ def _failed_attempt(path: Path, meta: dict[str, Any]) -> FailedAttempt | None:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise SessionError(f"{path / EVENT_FILE}: failed_attempt: {exc}") from exc
+
+
+def _assist_history(path: Path, meta: dict[str, Any]) -> AssistHistory | None:
+    """What the assist memory told the planner (``event.json``'s ``assist_history``); None
+    for a folder written before the memory, or with it off."""
+    data = meta.get("assist_history")
+    if data is None:
+        return None
+    try:
+        return AssistHistory.from_json(data)
+    except ValueError as exc:
+        raise SessionError(f"{path / EVENT_FILE}: assist_history: {exc}") from exc

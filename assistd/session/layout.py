@@ -9,6 +9,8 @@
       calibration/       copies of the calibration files in force
       decisions.jsonl    one Decision per line, appended and fsynced as each is made
       events.jsonl       one event record per line (frames, times)
+      memory.jsonl       the assist memory: decisions, undone and released assists, one
+                         record per line, appended and fsynced (assistd.session.assist_memory)
       events/<event_id>/ per-event records:
         pre.png, post.png          I⁻ and I⁺ as captured (monitoring only, planner "none")
         event.json, pre.jpg, post_marked.jpg, post.jpg, post_depth.png, objects.json,
@@ -35,6 +37,7 @@ CALIBRATION_DIR = "calibration"
 DECISIONS_FILE = "decisions.jsonl"
 EVENTS_DIR = "events"
 EVENTS_FILE = "events.jsonl"
+MEMORY_FILE = "memory.jsonl"
 PRE_IMAGE = "pre.png"
 POST_IMAGE = "post.png"
 PRE_IMAGES = ("pre.jpg", PRE_IMAGE)

@@ -45,6 +45,16 @@ class _Episode:
     end_frame: int
     """First frame after the timeline's end (where a continuing scene cuts)."""
     actions: list[ActionTruth] = field(default_factory=list)
+    reactions: list[tuple[HumanTimeline, HumanActor]] = field(default_factory=list)
+    """What the person did in reply to the robot (:meth:`SimScene.perform`), in order."""
+
+    def timeline_at(self, t: float) -> HumanTimeline:
+        """The timeline whose gesture is in progress at ``t`` (the script's, or a reaction's
+        while the person reacts)."""
+        for timeline, _ in self.reactions:
+            if timeline.state(t).action is not None:
+                return timeline
+        return self.timeline
 
 
 def scaled_intrinsics(base: Intrinsics, scale: float) -> Intrinsics:
@@ -169,7 +179,7 @@ class SimScene:
 
     def hand_at(self, t: float) -> HandState:
         """The person's hand at simulated time ``t``, as planned (renders nothing)."""
-        return self._episode_for(math.floor(t * self.fps + 1e-9)).timeline.state(t)
+        return self._episode_for(math.floor(t * self.fps + 1e-9)).timeline_at(t).state(t)
 
     @property
     def missed(self) -> list[int]:
@@ -198,6 +208,8 @@ class SimScene:
             episode = self._episodes[self._current]
             state = self._actor.advance(self._world, t)
             prims = self.view.cull(episode.timeline.primitives(state))
+            for timeline, actor in episode.reactions:
+                prims.extend(self.view.cull(timeline.primitives(actor.advance(self._world, t))))
             for source in self._primitive_sources:
                 prims.extend(source(t))
             world = _snapshot(self._world)
@@ -236,11 +248,47 @@ class SimScene:
                 return
             self._current += 1
             self._missed += self._actor.missed
+            for _, actor in episode.reactions:
+                self._missed += actor.missed
             nxt = self._episodes[self._current]
             self._world = nxt.scenario.initial_world(self.seed, typeface=self.block_font)
             self._actor = HumanActor(nxt.timeline)
             for hook in self._on_new_world:
                 hook(self._world)
+
+    # --- the person's reactions ------------------------------------------------------------
+
+    def perform(self, steps: Sequence[Step], *, lead_in_s: float = 0.5) -> HumanTimeline:
+        """The person reacts to what happened (undoes what the robot did, say): ``steps`` are
+        planned against the world as it is now (blocks where the arm left them) and played
+        from the last rendered frame's time, after ``lead_in_s``, within the current scenario.
+        The reaction ends with the style's idle tail (the robot's turn), and the scenario no
+        earlier: a continuing scene cuts to the next one only after it.
+
+        ValueError while the person is still busy with the script, or once the next scenario is
+        planned (a scene continues to it at the current one's end)."""
+        with self.lock:
+            episode = self._episodes[self._current]
+            if self._current + 1 < len(self._episodes):
+                raise ValueError("the next scenario is already planned: too late to react")
+            t = self.time(max(self._last_frame, 0))
+            if episode.timeline_at(t).state(t).action is not None:
+                raise ValueError("the person is still busy: a reaction waits for the hand")
+            index = len(episode.reactions) + 1
+            timeline = plan_human(
+                self._world,
+                steps,
+                self.view,
+                style=replace(self.style, lead_in_s=lead_in_s),
+                seed=(self.seed, episode.index, index),
+                start_t=t,
+                first_index=sum(len(e.actions) for e in self._episodes),
+                scenario_id=episode.scenario.id,
+            )
+            episode.reactions.append((timeline, HumanActor(timeline)))
+            episode.actions += [self._with_frames(timeline, a) for a in timeline.actions]
+            episode.end_frame = max(episode.end_frame, self._frame_at(timeline.end_t))
+            return timeline
 
     # --- planning -----------------------------------------------------------------------
 
@@ -317,8 +365,9 @@ class SimScene:
         if need be (about 0.1 s of CPU each: keep it off the event loop in bulk)."""
         episode = self._episode_for(frame)
         t = self.time(frame)
-        state = episode.timeline.state(t)
-        visible = self.view.visible(episode.timeline.primitives(state))
+        timeline = episode.timeline_at(t)
+        state = timeline.state(t)
+        visible = self.view.visible(timeline.primitives(state))
         cut = frame == episode.start_frame and episode.index > 0
         changed = cut or self._carried_moved(episode, frame)
         done = sum(
@@ -348,8 +397,9 @@ class SimScene:
     def _carried_moved(self, episode: _Episode, frame: int) -> bool:
         if frame == episode.start_frame:
             return False
-        now = episode.timeline.state(self.time(frame))
-        before = episode.timeline.state(self.time(frame - 1))
+        t_now, t_before = self.time(frame), self.time(frame - 1)
+        now = episode.timeline_at(t_now).state(t_now)
+        before = episode.timeline_at(t_before).state(t_before)
         if now.carrying is None and before.carrying is None:
             return False
         if now.carrying != before.carrying or now.pose is None or before.pose is None:

@@ -47,6 +47,8 @@ class ReceivedFrame:
     time: float  # the emulator clock
     cmd: int
     payload: bytes
+    monotonic: float = 0.0
+    """When it arrived on this process's monotonic clock (how fast a command got here)."""
 
 
 @dataclass(order=True)
@@ -276,7 +278,7 @@ class MyCobot280Emulator:
     def _on_frame(self, cmd: int, payload: bytes) -> None:
         model = self._model
         with self._history_lock:
-            self._history.append(ReceivedFrame(model.now, cmd, payload))
+            self._history.append(ReceivedFrame(model.now, cmd, payload, time.monotonic()))
         faults = self.faults
         if faults.silence is Silence.ALL:
             return
