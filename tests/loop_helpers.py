@@ -120,12 +120,14 @@ async def run_loop(
     inject: Injector | None = None,
     timeout_s: float = 90.0,
     prepare: Callable[[Pipeline], object] | None = None,
+    resume: bool = False,
 ) -> tuple[Pipeline, int]:
     """Build and run the pipeline of ``config_path`` with ``inject(pipeline)`` running beside
     it (a fault injector; it may end early). ``prepare(pipeline)`` runs before it starts (to
-    add a stage, as the CLI adds the operator page). Returns the pipeline and its exit code."""
+    add a stage, as the CLI adds the operator page); ``resume`` continues the session already in
+    ``session_dir``. Returns the pipeline and its exit code."""
     config: Config = load_config(config_path)
-    session = SessionRecorder(session_dir, config, "test")
+    session = SessionRecorder(session_dir, config, "test", resume=resume)
     pipeline = build_pipeline(
         config,
         session,

@@ -57,6 +57,15 @@ def run(
         ),
     ] = None,
     rerun: RerunOption = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume",
+            help="Continue the session in --session-dir (its decisions, assist memory and "
+            "event numbering) rather than refuse a folder that is not empty; it is started "
+            "there when there is none yet.",
+        ),
+    ] = False,
     ui: Annotated[
         str | None,
         typer.Option(
@@ -74,7 +83,11 @@ def run(
     """
     cfg = _load(config, {"ui": {"listen": ui}} if ui is not None else None)
     _setup_logging(cfg)
-    code = _run_pipeline(cfg, "run", session_dir, duration, rerun=rerun, max_events=max_events)
+    if resume and session_dir is None:
+        _fail(ConfigError("--resume needs --session-dir: the session to continue"))
+    code = _run_pipeline(
+        cfg, "run", session_dir, duration, rerun=rerun, max_events=max_events, resume=resume
+    )
     raise typer.Exit(code)
 
 
@@ -219,6 +232,7 @@ def _run_pipeline(
     plot: Path | None = None,
     rerun: Path | None = None,
     max_events: int | None = None,
+    resume: bool = False,
 ) -> int:
     import contextlib
 
@@ -258,7 +272,11 @@ def _run_pipeline(
         signals.hold()
         if (reason := signals.requested()) is not None:
             return stopped_in_startup(reason, None)
-        session = SessionRecorder.create(cfg, command, session_dir) if record_session else None
+        session = (
+            SessionRecorder.create(cfg, command, session_dir, resume=resume)
+            if record_session
+            else None
+        )
         if (reason := signals.requested()) is not None:
             return stopped_in_startup(reason, session)
         pipeline = build_pipeline(

@@ -14,7 +14,7 @@ from assistd.types import EventSnapshot, Frame, Trigger
 
 
 class AlwaysOnTrigger:
-    def __init__(self, config: MonitorConfig, id_prefix: str = "ao") -> None:
+    def __init__(self, config: MonitorConfig, id_prefix: str = "ao", id_offset: int = 0) -> None:
         self.period_s = config.always_on_period_s
         self.stride = config.always_on_clip_stride
         self.clip_frames = config.always_on_clip_frames
@@ -24,6 +24,7 @@ class AlwaysOnTrigger:
         self._last_trigger: float | None = None
         self._gated = False
         self._id_prefix = id_prefix
+        self._id_offset = id_offset
         self.triggers = 0
 
     def pause(self) -> None:
@@ -54,7 +55,7 @@ class AlwaysOnTrigger:
         self.triggers += 1
         clip = tuple(list(self._window)[:: self.stride])
         return EventSnapshot(
-            event_id=f"{self._id_prefix}{self.triggers:04d}",
+            event_id=f"{self._id_prefix}{self._id_offset + self.triggers:04d}",
             trigger=Trigger.PERIODIC,
             pre=clip[0],
             post=clip[-1],

@@ -98,6 +98,7 @@ class EventMonitor:
         *,
         trace: bool = False,
         id_prefix: str = "ev",
+        id_offset: int = 0,
     ) -> None:
         self.config = config
         self.meter = ActivityMeter(activity_params(config), roi)
@@ -105,6 +106,8 @@ class EventMonitor:
         self.stats = MonitorStats()
         self.trace: list[TracePoint] | None = [] if trace else None
         self._id_prefix = id_prefix
+        self._id_offset = id_offset
+        """Events a continued session already holds: IDs number on after them."""
         self._gate_requested = False
         self._quiet: collections.deque[Frame] = collections.deque(maxlen=config.pre_buffer_frames)
         self._quiet_since: float | None = None
@@ -309,7 +312,7 @@ class EventMonitor:
             return None
         self.stats.events += 1
         snapshot = EventSnapshot(
-            event_id=f"{self._id_prefix}{self.stats.events:04d}",
+            event_id=f"{self._id_prefix}{self._id_offset + self.stats.events:04d}",
             trigger=Trigger.EVENT,
             pre=pre,
             post=post,

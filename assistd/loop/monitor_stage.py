@@ -133,13 +133,18 @@ async def monitor_frames(
 
 
 def open_trigger(
-    config: Config, *, calibration: Calibration | None = None, trace: bool = False
+    config: Config,
+    *,
+    calibration: Calibration | None = None,
+    trace: bool = False,
+    id_offset: int = 0,
 ) -> Trigger:
-    """The event monitor over the calibrated workspace, or the always-on baseline."""
+    """The event monitor over the calibrated workspace, or the always-on baseline;
+    ``id_offset`` events are already recorded (a continued session numbers on)."""
     if config.monitor.mode == "always_on":
-        return AlwaysOnTrigger(config.monitor)
+        return AlwaysOnTrigger(config.monitor, id_offset=id_offset)
     roi: RoiSource = config.monitor.roi
     if roi is None:
         calibration = calibration or load_from_config(config.calibration)
         roi = functools.partial(workspace_roi, calibration)
-    return EventMonitor(config.monitor, roi, trace=trace)
+    return EventMonitor(config.monitor, roi, trace=trace, id_offset=id_offset)

@@ -192,7 +192,12 @@ def build_pipeline(
     trigger = (
         trigger
         if trigger is not None
-        else open_trigger(config, calibration=calibration, trace=trace)
+        else open_trigger(
+            config,
+            calibration=calibration,
+            trace=trace,
+            id_offset=session.event_offset if session is not None else 0,
+        )
     )
     supervisor = Supervisor(config.supervisor)
     frames: Channel[Frame] = Channel("frames", FRAMES_CAPACITY, frames_overflow(config))
