@@ -8,13 +8,15 @@ question is only whether the controller lets the arm move.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
 from assistd.channels import Channel, Overflow
 from assistd.config import Config
 from assistd.geometry.calibration import load_default
-from assistd.loop.controller import ActResult, Controller
+from assistd.loop.controller import ActResult, Actuator, Controller
 from assistd.perception.parser import Parser
 from assistd.planning.base import Mode, PlannerPayload, PlanRequest, PlanResult
 from assistd.sim.scenarios import get_scenario
@@ -125,12 +127,11 @@ def frames() -> tuple[Frame, Frame, Frame]:
     return post, still, moved
 
 
-async def decide(
-    post: Frame, newest: Frame, log: list[str] | None = None
-) -> tuple[Controller, RecordingActuator]:
-    events: Channel[EventSnapshot] = Channel("events", 4, Overflow.BLOCK)
-    actuator = RecordingActuator(log)
-    controller = Controller(
+def make_controller(
+    events: Channel[EventSnapshot], newest: Frame, actuator: Actuator, **options: Any
+) -> Controller:
+    """A controller on the real parser with the fixed planner; ``options`` as Controller's."""
+    return Controller(
         events=events,
         gate=IdleGate(),
         parser=Parser.from_config(Config(), load_default()),
@@ -139,7 +140,17 @@ async def decide(
         mode="proposed",
         actuator=actuator,
         latest_frame=lambda: newest,
-        sink=None if log is None else OrderSink(log),
+        **options,
+    )
+
+
+async def decide(
+    post: Frame, newest: Frame, log: list[str] | None = None
+) -> tuple[Controller, RecordingActuator]:
+    events: Channel[EventSnapshot] = Channel("events", 4, Overflow.BLOCK)
+    actuator = RecordingActuator(log)
+    controller = make_controller(
+        events, newest, actuator, sink=None if log is None else OrderSink(log)
     )
     snapshot = EventSnapshot("ev0001", Trigger.EVENT, None, post, 0, 0, 0.0, 0.0)
     await events.put(snapshot)

@@ -12,11 +12,8 @@ import asyncio
 from collections.abc import Awaitable, Callable
 
 from assistd.channels import Channel, Overflow
-from assistd.config import Config
-from assistd.geometry.calibration import load_default
 from assistd.loop.controller import ActResult, Controller
 from assistd.loop.operator import Operator
-from assistd.perception.parser import Parser
 from assistd.types import (
     Decision,
     DecisionStatus,
@@ -28,13 +25,7 @@ from assistd.types import (
     Plan,
     Trigger,
 )
-from tests.test_controller_recheck import (
-    FixedPlanner,
-    IdleGate,
-    RecordingActuator,
-    empty_payload,
-    frames,
-)
+from tests.test_controller_recheck import RecordingActuator, frames, make_controller
 
 __all__ = ["frames"]  # the fixture, shared with test_controller_recheck
 
@@ -68,17 +59,8 @@ async def decide(
     events: Channel[EventSnapshot] = Channel("events", 4, Overflow.BLOCK)
     actuator = actuator or RecordingActuator()
     decisions: list[Decision] = []
-    controller = Controller(
-        events=events,
-        gate=IdleGate(),
-        parser=Parser.from_config(Config(), load_default()),
-        payloads=empty_payload,
-        planner=FixedPlanner(),
-        mode="proposed",
-        actuator=actuator,
-        latest_frame=lambda: post,
-        on_decision=decisions.append,
-        operator=operator,
+    controller = make_controller(
+        events, post, actuator, on_decision=decisions.append, operator=operator
     )
     await events.put(EventSnapshot("ev0001", Trigger.EVENT, None, post, 0, 0, 0.0, 0.0))
     if newer is None:

@@ -3,11 +3,12 @@ the model key check and the options several commands take."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
 import typer
+from pydantic import SecretStr
 
 from assistd.config import Config, load_config, resolve_api_key
 from assistd.errors import AssistdError, ConfigError, RecordingError, SessionError
@@ -61,12 +62,18 @@ def _check_key(config: Config) -> None:
     what is wrong, else register it for scrubbing. Nothing that does not plan needs it."""
     if config.planner.kind != "openai":
         return
+    _register_secret(lambda: resolve_api_key(config.planner))
+
+
+def _register_secret(resolve: Callable[[], SecretStr | None]) -> None:
+    """Resolve a secret (the API key, the page's token): exit 2 with the one line naming what
+    is wrong, else register it, so that no log line or record ever shows it."""
     try:
-        key = resolve_api_key(config.planner)
+        secret = resolve()
     except ConfigError as exc:
         _fail(exc)
-    if key is not None:
-        register_secret(key.get_secret_value())
+    if secret is not None:
+        register_secret(secret.get_secret_value())
 
 
 def _setup_logging(config: Config | None = None, level: str | None = None) -> None:

@@ -18,11 +18,11 @@ from assistd.cli.common import (
     _fail,
     _is_bad_input,
     _load,
+    _register_secret,
     _setup_logging,
 )
 from assistd.config import Config, RecordingCamera
 from assistd.errors import AssistdError, ConfigError, RecordingError
-from assistd.logs import register_secret
 from assistd.types import Decision
 
 
@@ -367,12 +367,7 @@ def _check_operator_page(cfg: Config) -> None:
                 "pip install 'assistd[ui]'"
             )
         )
-    try:
-        token = page_token(cfg.ui)
-    except ConfigError as exc:
-        _fail(exc)
-    if token is not None:
-        register_secret(token.get_secret_value())
+    _register_secret(lambda: page_token(cfg.ui))
 
 
 def record(
