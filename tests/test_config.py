@@ -194,14 +194,26 @@ def test_the_marker_dictionaries_are_opencvs_own() -> None:
     assert set(ARUCO_DICTIONARIES) == {n for n in dir(cv2.aruco) if n.startswith("DICT_")}
 
 
-@pytest.mark.parametrize("argv", [["version"], ["check-config", "configs/sim.toml"]])
-def test_commands_that_read_no_images_import_no_opencv(argv: list[str]) -> None:
+@pytest.mark.parametrize(
+    ("argv", "exit_code"),
+    [
+        (["version"], 0),
+        (["check-config", "configs/sim.toml"], 0),
+        (["status", "--state-file", "/nonexistent/state.json"], 1),  # no daemon there
+    ],
+)
+def test_commands_that_read_no_images_import_no_opencv_nor_numpy(
+    argv: list[str], exit_code: int
+) -> None:
+    """What an operator types to see a daemon or a config starts fast (issue 20): none of the
+    image libraries, not even numpy, is imported."""
     code = (
         "import sys\n"
         "from assistd.cli import main\n"
         f"sys.argv = ['assistd', *{argv!r}]\n"
-        "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
-        "heavy = sorted(m for m in ('cv2', 'torch', 'pyrealsense2') if m in sys.modules)\n"
+        "try:\n    main()\nexcept SystemExit as e:\n"
+        f"    assert (e.code or 0) == {exit_code}, e.code\n"
+        "heavy = sorted(m for m in ('numpy', 'cv2', 'torch', 'pyrealsense2') if m in sys.modules)\n"
         "print('HEAVY', heavy)\n"
     )
     out = subprocess.run(

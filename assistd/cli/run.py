@@ -6,7 +6,7 @@ from __future__ import annotations
 import asyncio
 import enum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -23,7 +23,9 @@ from assistd.cli.common import (
 )
 from assistd.config import Config, RecordingCamera
 from assistd.errors import AssistdError, ConfigError, RecordingError
-from assistd.types import Decision
+
+if TYPE_CHECKING:
+    from assistd.types import Decision  # numpy, which version/status/check-config do not need
 
 
 class Speed(str, enum.Enum):
