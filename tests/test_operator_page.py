@@ -154,6 +154,42 @@ async def test_veto_during_the_confirmation_window_and_the_arm_never_moves(
     assert '"executing"' not in lines  # it never got as far as the arm
 
 
+async def test_pause_during_the_confirmation_window_holds_the_plan(
+    tmp_path: Path, chromium: str
+) -> None:
+    config = ui_config(tmp_path, "0")  # a bare port: localhost
+    marks: dict[str, object] = {}
+
+    async def operate(pipeline: Pipeline) -> None:
+        arm = pipeline.arm
+        assert isinstance(arm, SimArm)
+        url = await page_url(pipeline)
+        assert url.startswith("http://127.0.0.1:")
+        async with browser_page(chromium) as page:
+            await page.goto(url)
+            await waits_for_ok(page)
+            marks["received"] = len(arm.emulator.received())
+            await page.click("#pause")
+            await page.wait_for_selector("text=assistance paused")
+            await until(lambda: bool(pipeline.decisions), "the held decision", 10)
+            assert await page.text_content("#pause") == "Resume assistance"
+        marks["moves"] = [
+            Cmd(f.cmd).name
+            for f in arm.emulator.received()[int(str(marks["received"])) :]
+            if f.cmd in MOTION_COMMANDS
+        ]
+        pipeline.supervisor.request_stop("the test is done")
+
+    _, code = await run_loop(
+        config, tmp_path / "s", inject=operate, timeout_s=120, prepare=add_operator_page
+    )
+    assert code == 0
+    (decision,) = SessionReader(tmp_path / "s").decisions()
+    assert decision.status is DecisionStatus.VETOED
+    assert decision.rejection_reason == "assistance is paused on the operator page"
+    assert marks["moves"] == [], f"the arm moved while paused: {marks['moves']}"
+
+
 async def test_stop_during_the_motion_reaches_the_arm_within_200_ms_and_a_token_is_required(
     tmp_path: Path, chromium: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -399,7 +399,8 @@ class UiConfig(Section):
     """The operator page (:mod:`assistd.ui`), served from the daemon's own event loop."""
 
     listen: str | None = None
-    """``HOST:PORT`` to serve the page on (``assistd run --ui`` sets it); None: no page."""
+    """``HOST:PORT`` to serve the page on, or a bare ``PORT`` for localhost (``assistd run
+    --ui`` sets it); None: no page."""
     token_env: str = DEFAULT_UI_TOKEN_ENV
     """The environment variable holding the page's token; when set, it wins over
     ``token_file``. Needed to serve on any address but localhost."""
@@ -420,7 +421,10 @@ class UiConfig(Section):
 
 
 def parse_listen(value: str) -> tuple[str, int]:
-    """``HOST:PORT`` (``[::1]:8080`` for IPv6) as (host, port); ValueError naming the form."""
+    """``HOST:PORT`` (``[::1]:8080`` for IPv6) as (host, port), a bare ``PORT`` on localhost;
+    ValueError naming the form."""
+    if value.isdigit():
+        value = f"127.0.0.1:{value}"
     host, sep, port = value.rpartition(":")
     host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
