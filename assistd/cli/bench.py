@@ -308,6 +308,51 @@ def bench_pipeline_cmd(
     )
 
 
+@bench_app.command("frames")
+def bench_frames_cmd(
+    recording: Annotated[
+        Path | None,
+        typer.Argument(help="A RealSense recording (.bag, .db3); default: the demo, exported."),
+    ] = None,
+    json_out: JsonOption = False,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", "-c", help="Config for the monitor and the calibration."),
+    ] = None,
+    seconds: Annotated[
+        float, typer.Option(help="Seconds of the demo to export when no recording is given.")
+    ] = 20.0,
+) -> None:
+    """CPU per frame: the SDK's playback alone, and the daemon's at max speed and real time."""
+    from assistd.bench.frames import bench_frames
+    from assistd.cli.common import _load
+    from assistd.errors import RecordingError
+
+    if recording is not None and not recording.is_file():
+        _fail(RecordingError(f"{recording}: no such recording"))
+    cfg = _load(config) if config is not None else None
+    _run_and_show(bench_frames(recording, config=cfg, seconds=seconds), json_out, format_frames)
+
+
+def format_frames(r: dict[str, Any]) -> str:
+    """`bench frames`: the SDK's CPU per frame, the daemon's, and ours (the difference)."""
+    sdk, lines = r["sdk_alone"], [f"recording: {r['recording']}"]
+    lines.append(
+        f"SDK alone (playback and copy out): {sdk['cpu_ms_per_frame']} ms CPU per frame over "
+        f"{sdk['frames']} frames ({sdk['fps']} frames/s)"
+    )
+    for key, name in (("daemon_max_speed", "max speed"), ("daemon_real_time", "real time")):
+        run = r[key]
+        lines.append(
+            f"daemon at {name}: {run['cpu_ms_per_frame']} ms CPU per frame "
+            f"({run['frames']} frames at {run['fps']} frames/s, {run['events']} events), ours "
+            f"{run.get('ours_ms_per_frame')} ms (target ≤ {r['target_ours_ms_per_frame']} ms); "
+            f"monitor {run['monitor_cpu_ms']['mean']} ms mean, {run['monitor_cpu_ms']['p95']} "
+            "p95"
+        )
+    return "\n".join(lines)
+
+
 @bench_app.command("soak")
 def bench_soak_cmd(
     json_out: JsonOption = False,

@@ -1,0 +1,53 @@
+"""``assistd bench frames`` on a real recording: the simulator's demo exported to a .db3 and
+played back by the real pyrealsense2, alone and through the daemon's replay pipeline.
+
+The figures themselves are CPU times and are not asserted (speed is the bench's to report,
+not a test's); what is checked is that each run saw every recorded frame, that "ours" is the
+daemon's CPU less the SDK's, and that the monitor was timed on every frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from assistd.bench.frames import bench_frames
+from assistd.cli import app
+from assistd.cli.bench import format_frames
+from assistd.sim.export import export_scenario
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / "demo.db3"
+    export_scenario("demo", path, seconds=1.5)
+    return path
+
+
+async def test_the_three_runs_see_every_frame_and_ours_is_the_difference(
+    recording: Path,
+) -> None:
+    result = await bench_frames(recording)
+    sdk, fast, paced = (result[k] for k in ("sdk_alone", "daemon_max_speed", "daemon_real_time"))
+    assert sdk["frames"] == fast["frames"] == paced["frames"] == 45
+    for run in (fast, paced):
+        assert run["exit_code"] == 0 and run["dropped"] == 0
+        assert run["ours_ms_per_frame"] == pytest.approx(
+            run["cpu_ms_per_frame"] - sdk["cpu_ms_per_frame"], abs=0.002
+        )
+        assert run["monitor_cpu_ms"]["mean"] > 0
+    # Real time is paced at the recorded 30 FPS; max speed is not held back.
+    assert paced["wall_s"] >= 45 / 30 * 0.9
+    assert result["recording"] == str(recording)
+    text = format_frames(result)
+    assert "SDK alone" in text and "ours" in text and "target ≤ 2.0 ms" in text
+
+
+def test_a_missing_recording_is_one_line(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["bench", "frames", str(tmp_path / "none.db3")])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines()[-1] == (
+        f"error: {tmp_path / 'none.db3'}: no such recording"
+    )
