@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from assistd.bench.loop_probes import TriggerProbe
 from assistd.bench.sim_loop import load_1min, machine, work_dir
 from assistd.config import Config, RecordingCamera
 from assistd.errors import EndOfStream
@@ -42,20 +43,12 @@ def process_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-class TimedFeed:
+class TimedFeed(TriggerProbe):
     """The monitor, with the CPU time of each ``feed`` on the thread that runs it."""
 
     def __init__(self, inner: Trigger) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.cpu_s: list[float] = []
-
-    @property
-    def last_sample(self) -> object:
-        return getattr(self.inner, "last_sample", None)
-
-    @property
-    def phase(self) -> object:
-        return getattr(self.inner, "phase", None)
 
     def feed(self, frame: Frame) -> EventSnapshot | None:
         start = time.thread_time()
@@ -63,18 +56,6 @@ class TimedFeed:
             return self.inner.feed(frame)
         finally:
             self.cpu_s.append(time.thread_time() - start)
-
-    def pause(self) -> None:
-        self.inner.pause()
-
-    def resume(self) -> None:
-        self.inner.resume()
-
-    def busy(self) -> bool:
-        return self.inner.busy()
-
-    def post_candidate(self) -> Frame | None:
-        return self.inner.post_candidate()
 
 
 async def sdk_alone(recording: Path) -> dict[str, Any]:

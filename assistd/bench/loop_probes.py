@@ -135,22 +135,22 @@ class Timeline:
         return bool(self._open)
 
 
-class TimedTrigger:
-    """The monitor, marking when it emits a snapshot."""
+class TriggerProbe:
+    """A trigger that hands everything to ``inner``; probes override :meth:`feed`."""
 
-    def __init__(self, inner: Trigger, timeline: Timeline) -> None:
+    def __init__(self, inner: Trigger) -> None:
         self.inner = inner
-        self.timeline = timeline
 
     @property
     def last_sample(self) -> object:
         return getattr(self.inner, "last_sample", None)
 
+    @property
+    def phase(self) -> object:
+        return getattr(self.inner, "phase", None)
+
     def feed(self, frame: Frame) -> EventSnapshot | None:
-        snapshot = self.inner.feed(frame)
-        if snapshot is not None:
-            self.timeline.mark(snapshot.event_id, "emitted")
-        return snapshot
+        return self.inner.feed(frame)
 
     def pause(self) -> None:
         self.inner.pause()
@@ -163,6 +163,20 @@ class TimedTrigger:
 
     def post_candidate(self) -> Frame | None:
         return self.inner.post_candidate()
+
+
+class TimedTrigger(TriggerProbe):
+    """The monitor, marking when it emits a snapshot."""
+
+    def __init__(self, inner: Trigger, timeline: Timeline) -> None:
+        super().__init__(inner)
+        self.timeline = timeline
+
+    def feed(self, frame: Frame) -> EventSnapshot | None:
+        snapshot = self.inner.feed(frame)
+        if snapshot is not None:
+            self.timeline.mark(snapshot.event_id, "emitted")
+        return snapshot
 
 
 class CountingPlanner:
