@@ -353,6 +353,42 @@ def format_frames(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+@bench_app.command("startup")
+def bench_startup_cmd(
+    json_out: JsonOption = False,
+    config: Annotated[
+        Path, typer.Option("--config", "-c", help="The simulator config to start.")
+    ] = Path("configs/sim.toml"),
+    runs: Annotated[
+        int, typer.Option(help="Start-ups of each kind (the median is shown).", min=1)
+    ] = 3,
+) -> None:
+    """Time from `assistd run`'s start to systemd READY=1, on the simulator and a recording."""
+    from assistd.bench.startup import bench_startup
+
+    if not config.is_file():
+        _fail(ConfigError(f"{config}: config file not found"))
+    _setup_logging(level="error")
+    try:
+        result = bench_startup(config.resolve(), runs)
+    except RuntimeError as exc:
+        _fail(AssistdError(f"bench startup: {exc}"))
+    _show(result, json_out, format_startup)
+
+
+def format_startup(r: dict[str, Any]) -> str:
+    """`bench startup`: seconds to READY=1 and to each mark on the way, the median run."""
+    lines = []
+    for name in ("sim", "recording"):
+        m = r[name]["median"]
+        steps = ", ".join(f"{k} {m[k]} s" for k in ("built", "camera", "arm") if k in m)
+        lines.append(
+            f"{name}: READY=1 after {m['ready_s']} s (median of {len(r[name]['runs'])}; "
+            f"{steps or 'no marks'})"
+        )
+    return "\n".join(lines)
+
+
 @bench_app.command("soak")
 def bench_soak_cmd(
     json_out: JsonOption = False,
