@@ -60,6 +60,7 @@ from assistd.sim.firmware import (
     Silence,
 )
 from assistd.sim.world import Pose2D, World
+from tests.loop_helpers import until
 
 CALIBRATION = load_default()
 LIMITS = SafetyLimits.from_workspace(CALIBRATION.workspace, SafetyConfig())
@@ -350,8 +351,9 @@ async def test_silent_firmware_mid_motion_fails_within_a_bounded_time_after_a_st
 ) -> None:
     rig.clock.set_rate(1.0)
     move = asyncio.ensure_future(rig.arm.move_joints([0, 0, 0, 0, 0, 0], 20))
-    await asyncio.sleep(0.2)
-    assert rig.emu.snapshot().moving
+    # Until the move is under way (not a fixed sleep: on a slow machine it takes longer to
+    # reach the firmware, and the fault must come mid-motion).
+    await until(lambda: rig.emu.snapshot().moving, "the arm moving", 5.0)
     mark = rig.mark()
     rig.emu.faults = FirmwareFaults(silence=Silence.ALL)
     start = time.monotonic()
@@ -379,8 +381,7 @@ async def test_a_vanished_port_mid_motion_fails_within_a_bounded_time_after_a_st
     arm._mc.stop = spy
     try:
         move = asyncio.ensure_future(arm.move_joints([0, 0, 0, 0, 0, 0], 10))
-        await asyncio.sleep(0.3)
-        assert arm.emulator.snapshot().moving
+        await until(lambda: arm.emulator.snapshot().moving, "the arm moving", 5.0)
         pulled = time.monotonic()
         await asyncio.to_thread(arm.emulator.disconnect)
         with pytest.raises(ArmError, match="serial error in get_angles") as excinfo:
