@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import socket
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -33,6 +33,7 @@ from tests.browser import CHROMIUM_FLAGS, require_chromium
 from tests.loop_helpers import (
     MOTION_COMMANDS,
     SOLVABLE_FIRST,
+    assert_stopped_since,
     run_loop,
     until,
     write_loop_config,
@@ -104,7 +105,9 @@ async def waits_for_ok(page: Page) -> str:
     return text.split(":", 1)[0]
 
 
-Check = Callable[[Pipeline], Awaitable[None]]
+def motion_since(arm: SimArm, mark: int) -> list[str]:
+    """The motion commands the firmware received after its ``mark``-th frame."""
+    return [Cmd(f.cmd).name for f in arm.emulator.received()[mark:] if f.cmd in MOTION_COMMANDS]
 
 
 async def test_veto_during_the_confirmation_window_and_the_arm_never_moves(
@@ -134,11 +137,7 @@ async def test_veto_during_the_confirmation_window_and_the_arm_never_moves(
             await page.wait_for_selector("text=assistance paused")
             await page.click("#pause")  # now labelled Resume assistance
             await until(lambda: not pipeline.operator.paused, "assistance resumed")
-        marks["moves"] = [
-            Cmd(f.cmd).name
-            for f in arm.emulator.received()[int(str(marks["received"])) :]
-            if f.cmd in MOTION_COMMANDS
-        ]
+        marks["moves"] = motion_since(arm, int(str(marks["received"])))
         pipeline.supervisor.request_stop("the test is done")
 
     _, code = await run_loop(
@@ -173,11 +172,7 @@ async def test_pause_during_the_confirmation_window_holds_the_plan(
             await page.wait_for_selector("text=assistance paused")
             await until(lambda: bool(pipeline.decisions), "the held decision", 10)
             assert await page.text_content("#pause") == "Resume assistance"
-        marks["moves"] = [
-            Cmd(f.cmd).name
-            for f in arm.emulator.received()[int(str(marks["received"])) :]
-            if f.cmd in MOTION_COMMANDS
-        ]
+        marks["moves"] = motion_since(arm, int(str(marks["received"])))
         pipeline.supervisor.request_stop("the test is done")
 
     _, code = await run_loop(
@@ -244,10 +239,7 @@ async def test_stop_during_the_motion_reaches_the_arm_within_200_ms_and_a_token_
     assert decision.verification is not None and decision.verification.failure == "Stopped"
     arm = pipeline.arm
     assert isinstance(arm, SimArm)
-    frames = arm.emulator.received()[int(marks["received"]) :]
-    last_stop = max(i for i, f in enumerate(frames) if f.cmd == Cmd.STOP)
-    late = [Cmd(f.cmd).name for f in frames[last_stop + 1 :] if f.cmd in MOTION_COMMANDS]
-    assert not late, f"motion commanded after the stop: {late}"
+    assert_stopped_since(arm.emulator, int(marks["received"]))
 
 
 # --- the command line: one clear line for each address it cannot serve ----------------------
