@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 from typing import Any, cast
 
 import cv2
@@ -37,6 +37,8 @@ NEAR_M = 0.02
 """Geometry closer than this to the optical centre is clipped away."""
 _EXTRAPOLATE_M = 0.005
 """How far beyond its vertices' depths a face's outline pixels may lie (see _depth_test)."""
+_SPARSE_MIN_PX = 400
+"""A face's box of more pixels than this, under a quarter covered, is z-tested pixel by pixel."""
 
 _LIGHT_BASE = np.array([0.35, 0.25, 1.0]) / np.linalg.norm([0.35, 0.25, 1.0])
 """Direction towards the (ceiling) light, base frame: above, slightly from the person's side."""
@@ -77,6 +79,45 @@ class _Target:
     zbuf: F32
     row_lo: int
     row_hi: int
+    col_lo: int
+    col_hi: int
+
+    @classmethod
+    def of(cls, color: U8, zbuf: F32) -> _Target:
+        """A target on these images, nothing drawn yet (an empty row and column range)."""
+        h, w = zbuf.shape
+        return cls(color, zbuf, h, 0, w, 0)
+
+    def touch(self, x0: int, y0: int, x1: int, y1: int) -> None:
+        """A face or sphere was rasterised in this box: the sensor's noise band (rows) and a
+        layer's extent grow to hold it, whether or not its pixels won the z-test."""
+        self.row_lo, self.row_hi = min(self.row_lo, y0), max(self.row_hi, y1)
+        self.col_lo, self.col_hi = min(self.col_lo, x0), max(self.col_hi, x1)
+
+    def copy(self) -> _Target:
+        return _Target(
+            self.color.copy(), self.zbuf.copy(), self.row_lo, self.row_hi, self.col_lo, self.col_hi
+        )
+
+    def composite(self, layer: _Target) -> None:
+        """Lay ``layer`` (drawn alone on an empty z-buffer) over this target: exactly what
+        drawing its primitives here would give, since every write is a strict z-test."""
+        x0, y0, x1, y1 = layer.col_lo, layer.row_lo, layer.col_hi, layer.row_hi
+        if x0 >= x1 or y0 >= y1:
+            return
+        zroi = self.zbuf[y0:y1, x0:x1]
+        nearer = (layer.zbuf[y0:y1, x0:x1] < zroi).view(np.uint8)
+        cv2.copyTo(layer.zbuf[y0:y1, x0:x1], nearer, zroi)
+        cv2.copyTo(layer.color[y0:y1, x0:x1], nearer, self.color[y0:y1, x0:x1])
+        self.touch(x0, y0, x1, y1)
+
+
+@dataclass(slots=True)
+class _Cached:
+    """The last drawing of one part of a frame, and what it was drawn from."""
+
+    key: Any
+    target: _Target
 
 
 def simulated_intrinsics(calibration: Calibration, intrinsics: Intrinsics | None) -> Intrinsics:
@@ -134,6 +175,8 @@ class Renderer(RendererBase):
             )
         }
         self._build_static()
+        self._world_cache: _Cached | None = None
+        self._layer_cache: dict[int, _Cached] = {}
         self._sensor = SensorNoise(self.noise, self.seed, k.width, k.height, k.fx)
 
     # --- static parts -------------------------------------------------------------------
@@ -183,20 +226,19 @@ class Renderer(RendererBase):
         frame_number: int = 0,
         timestamp: float = 0.0,
         gain: float | None = None,
+        layers: Sequence[Sequence[Primitive]] = (),
     ) -> Frame:
-        """Render one aligned RGB-D frame; the same inputs give the same frame."""
+        """Render one aligned RGB-D frame; the same inputs give the same frame.
+
+        ``primitives`` are drawn after the world, then each of ``layers`` (the arm, a marker):
+        the same frame as one list, but a layer, like the world, unchanged since the last
+        frame is laid over from its last drawing instead of drawn again."""
         rng = np.random.default_rng([self.seed, 3, frame_number])
-        target = _Target(self._table_color.copy(), self._table_depth.copy(), self._h, 0)
-        blocks = sorted(world.blocks.values(), key=lambda b: b.id)
-        for block in blocks:
-            self._block_shadow(target, block, world.table_z)
-        for block in blocks:
-            self._block(target, block, world.block_print)
-        for prop in world.props:
-            for prim in prop.primitives(world.table_z):
-                self._primitive(target, prim)
+        target = self._world_layer(world).copy()
         for prim in primitives:
             self._primitive(target, prim)
+        for i, layer in enumerate(layers):
+            target.composite(self._layer(i, layer))
         color = self._sensor.finish_color(target.color, rng, gain)
         depth = self._sensor.finish_depth(target.zbuf, target.row_lo, target.row_hi, rng)
         return Frame(
@@ -207,6 +249,39 @@ class Renderer(RendererBase):
             timestamp=timestamp,
             frame_number=frame_number,
         )
+
+    # --- cached parts -------------------------------------------------------------------
+
+    def _world_layer(self, world: World) -> _Target:
+        """The table with the world's blocks and props drawn (reused while they stand still)."""
+        blocks = sorted(world.blocks.values(), key=lambda b: b.id)
+        key = (world.table_z, world.block_print, world.props, [astuple(b) for b in blocks])
+        if self._world_cache is None or self._world_cache.key != key:
+            target = _Target.of(self._table_color.copy(), self._table_depth.copy())
+            for block in blocks:
+                self._block_shadow(target, block, world.table_z)
+            for block in blocks:
+                self._block(target, block, world.block_print)
+            for prop in world.props:
+                for prim in prop.primitives(world.table_z):
+                    self._primitive(target, prim)
+            self._world_cache = _Cached(key, target)
+        return self._world_cache.target
+
+    def _layer(self, index: int, primitives: Sequence[Primitive]) -> _Target:
+        """``primitives`` drawn alone on an empty z-buffer; layer ``index``'s last drawing
+        while they are the same primitives."""
+        key = tuple(primitives)
+        cached = self._layer_cache.get(index)
+        if cached is None or cached.key != key:
+            target = _Target.of(
+                np.zeros((self._h, self._w, 3), np.uint8),
+                np.full((self._h, self._w), np.inf, np.float32),
+            )
+            for prim in primitives:
+                self._primitive(target, prim)
+            cached = self._layer_cache[index] = _Cached(key, target)
+        return cached.target
 
     # --- blocks -------------------------------------------------------------------------
 
@@ -317,6 +392,7 @@ class Renderer(RendererBase):
         t = (-b - np.sqrt(np.where(hit, disc, 0.0))) / (2.0 * a)
         zroi = target.zbuf[y0:y1, x0:x1]
         vis = hit & (t > NEAR_M) & (t < zroi)
+        target.touch(x0, y0, x1, y1)  # as a face does, seen or not: layers stay exact
         rows, cols = np.nonzero(vis)
         if not len(rows):
             return
@@ -329,7 +405,6 @@ class Renderer(RendererBase):
         colour = np.clip(shade[:, None] * np.asarray(sphere.color, np.float64), 0, 255)
         zroi[rows, cols] = t.astype(np.float32)
         target.color[y0:y1, x0:x1][rows, cols] = colour.astype(np.uint8)
-        target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
 
     def _textured_quad(self, target: _Target, quad: TexturedQuad) -> None:
         verts = np.asarray(quad.corners, dtype=np.float64)
@@ -370,7 +445,7 @@ class Renderer(RendererBase):
         shade = (_AMBIENT + _DIFFUSE * max(0.0, float(front @ _LIGHT_BASE))) * vignette
         warped = cv2.convertScaleAbs(warped, alpha=shade)
         cv2.copyTo(warped, vis.view(np.uint8), target.color[y0:y1, x0:x1])
-        target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
+        target.touch(x0, y0, x1, y1)
 
     # --- rasterisation ------------------------------------------------------------------
 
@@ -425,7 +500,7 @@ class Renderer(RendererBase):
             if texture_gain != 1.0:
                 warped = cv2.convertScaleAbs(warped, alpha=texture_gain)
             cv2.copyTo(warped, vis.view(np.uint8), croi)
-        target.row_lo, target.row_hi = min(target.row_lo, y0), max(target.row_hi, y1)
+        target.touch(x0, y0, x1, y1)
 
     def _depth_test(
         self,
@@ -446,6 +521,8 @@ class Renderer(RendererBase):
         x0, y0, x1, y1 = roi
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
         cv2.fillConvexPoly(mask, np.rint(local * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+        if mask.size > _SPARSE_MIN_PX and 4 * cv2.countNonZero(mask) < mask.size:
+            return self._depth_test_sparse(target, mask, roi, normal, d, vertex_z)
         # z-depth of the plane n·X = d along the ray (rx, ry, 1): z = d / (n·r).
         denom = self._rx[x0:x1][None, :] * np.float32(normal[0])
         denom = denom + self._ry[y0:y1][:, None] * np.float32(normal[1])
@@ -459,6 +536,35 @@ class Renderer(RendererBase):
         vis &= z < zroi
         vis &= z > NEAR_M
         cv2.copyTo(z, vis.view(np.uint8), zroi)
+        return vis
+
+    def _depth_test_sparse(
+        self,
+        target: _Target,
+        mask: U8,
+        roi: tuple[int, int, int, int],
+        normal: FloatArray,
+        d: float,
+        vertex_z: FloatArray,
+    ) -> npt.NDArray[np.bool_]:
+        """:meth:`_depth_test` on the polygon's own pixels only, for a thin face whose box is
+        mostly empty (an arm link seen along a diagonal): the same float32 arithmetic per
+        pixel, so the same depths and the same pixels."""
+        x0, y0, x1, y1 = roi
+        ys, xs = np.nonzero(mask)
+        denom = self._rx[x0 + xs] * np.float32(normal[0])
+        denom = denom + self._ry[y0 + ys] * np.float32(normal[1])
+        denom += np.float32(normal[2])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.float32(d) / denom
+        lo, hi = float(vertex_z.min()) - _EXTRAPOLATE_M, float(vertex_z.max()) + _EXTRAPOLATE_M
+        np.clip(z, np.float32(lo), np.float32(hi), out=z)
+        zroi = target.zbuf[y0:y1, x0:x1]
+        seen = (z < zroi[ys, xs]) & (z > NEAR_M)
+        ys, xs = ys[seen], xs[seen]
+        zroi[ys, xs] = z[seen]
+        vis = np.zeros(mask.shape, np.bool_)
+        vis[ys, xs] = True
         return vis
 
     def _vignette_at(self, point: FloatArray) -> float:

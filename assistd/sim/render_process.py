@@ -68,6 +68,7 @@ class RenderProcess(RendererBase):
         frame_number: int = 0,
         timestamp: float = 0.0,
         gain: float | None = None,
+        layers: Sequence[Sequence[Primitive]] = (),
     ) -> Frame:
         """Render one aligned RGB-D frame in the child; the same inputs give the same frame
         as :meth:`Renderer.render`."""
@@ -75,8 +76,17 @@ class RenderProcess(RendererBase):
             if not self._finalizer.alive:
                 raise SourceError("the simulator's render process is closed")
             try:
-                self._conn.send((world, list(primitives), frame_number, timestamp, gain))
+                self._conn.send(
+                    (world, list(primitives), frame_number, timestamp, gain, list(layers))
+                )
                 reply = self._conn.recv()
+                if not isinstance(reply, BaseException):
+                    k = self.intrinsics
+                    color = np.empty((k.height, k.width, 3), np.uint8)
+                    depth = np.empty((k.height, k.width), np.uint16)
+                    # Flat views: a memoryview's length is its first dimension's.
+                    self._conn.recv_bytes_into(color.reshape(-1))
+                    self._conn.recv_bytes_into(depth.reshape(-1))
             except (EOFError, OSError) as exc:
                 code = self._process.exitcode
                 raise SourceError(
@@ -86,8 +96,13 @@ class RenderProcess(RendererBase):
                 ) from exc
         if isinstance(reply, BaseException):
             raise reply
-        color, depth, depth_scale, time_s, number = reply
+        depth_scale, time_s, number = reply
         return Frame(color, depth, depth_scale, self.intrinsics, time_s, number)
+
+    @property
+    def alive(self) -> bool:
+        """Not closed, and the child still running."""
+        return self._finalizer.alive and self._process.is_alive()
 
     def close(self) -> None:
         """End the child (idempotent)."""
@@ -113,6 +128,9 @@ def _serve(
     intrinsics: Intrinsics,
 ) -> None:
     """The child: render what the pipe asks for until it closes or says None."""
+    from assistd.malloc_tuning import FRAMES_ON_HEAP, tune_malloc
+
+    tune_malloc(FRAMES_ON_HEAP)  # the same few image sizes every frame: the heap reuses them
     renderer = Renderer(calibration, seed=seed, noise=noise, intrinsics=intrinsics)
     while True:
         try:
@@ -121,21 +139,25 @@ def _serve(
             return  # the parent has gone
         if request is None:
             return
-        world, primitives, frame_number, timestamp, gain = request
+        world, primitives, frame_number, timestamp, gain, layers = request
         try:
             frame = renderer.render(
-                world, primitives, frame_number=frame_number, timestamp=timestamp, gain=gain
-            )
-            reply: Any = (
-                np.ascontiguousarray(frame.color),
-                np.ascontiguousarray(frame.depth),
-                frame.depth_scale,
-                frame.timestamp,
-                frame.frame_number,
+                world,
+                primitives,
+                frame_number=frame_number,
+                timestamp=timestamp,
+                gain=gain,
+                layers=layers,
             )
         except Exception as exc:  # the parent raises it where render() was called
-            reply = exc
+            with contextlib.suppress(OSError, ValueError):
+                conn.send(exc)
+            continue
         try:
-            conn.send(reply)
+            # The images as raw bytes after a small header: no pickle copy on either side,
+            # and the parent reads them straight into the frame's arrays.
+            conn.send((frame.depth_scale, frame.timestamp, frame.frame_number))
+            conn.send_bytes(np.ascontiguousarray(frame.color).reshape(-1).data)
+            conn.send_bytes(np.ascontiguousarray(frame.depth).reshape(-1).data)
         except (OSError, ValueError):
             return

@@ -210,8 +210,7 @@ class SimScene:
             prims = self.view.cull(episode.timeline.primitives(state))
             for timeline, actor in episode.reactions:
                 prims.extend(self.view.cull(timeline.primitives(actor.advance(self._world, t))))
-            for source in self._primitive_sources:
-                prims.extend(source(t))
+            layers = [source(t) for source in self._primitive_sources]
             world = _snapshot(self._world)
         gain, _flicker = self._camera.gain(frame)
         base_gain = self.renderer.noise.gain
@@ -221,6 +220,7 @@ class SimScene:
             frame_number=frame,
             timestamp=t,
             gain=None if gain == 1.0 else base_gain * gain,
+            layers=layers,
         )
         fraction = self._camera.dropout(frame)
         if fraction > 0:
