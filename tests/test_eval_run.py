@@ -15,7 +15,9 @@ import pytest
 from typer.testing import CliRunner, Result
 
 from assistd.cli import app
+from assistd.eval import runner
 from assistd.eval.runner import ALWAYS_ON_MAX_QUERIES, is_confident, one_decision_point
+from assistd.sim.render_process import RenderProcess
 from assistd.sim.scenarios import get_scenario
 from assistd.types import Decision, DecisionStatus, PickAction, WaitAction
 
@@ -85,9 +87,21 @@ def test_a_confident_decision_acts_or_waits_coded_no_valid_completion() -> None:
     assert not is_confident(decision(DecisionStatus.REJECTED))
 
 
-def test_always_on_queries_until_its_first_confident_decision(tmp_path: Path) -> None:
+def test_always_on_queries_until_its_first_confident_decision(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    started: list[RenderProcess] = []
+
+    class Counted(RenderProcess):
+        def _start(self) -> None:
+            started.append(self)
+            super()._start()
+
+    monkeypatch.setattr(runner, "RenderProcess", Counted)
     out = tmp_path / "eval"
     _, results = eval_demo(out, "--modes", "always_on")
+    # The two trials rendered in one process, ended with the evaluation.
+    assert len(started) == 1 and not started[0].alive
     by_id = {t["record"]["scenario_id"]: t for t in results["trials"]}
     for scenario_id, trial in by_id.items():
         lines = (out / "trials" / f"{scenario_id}_always_on" / "decisions.jsonl").read_text()

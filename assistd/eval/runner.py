@@ -19,6 +19,7 @@ import asyncio
 import logging
 import math
 import multiprocessing
+import pickle
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -210,16 +211,17 @@ async def run_trial(
     point = one_decision_point(scenario)
     # Rendering in a process of its own, as `assistd run` does: in this one it would hold the
     # GIL that the daemon, the serial thread and the emulator share.
-    renderer = (
-        RenderProcess(calibration, seed=settings.seed) if config.camera.render_process else None
-    )
-    # The person waits for the robot's turn (a long tail): the trial ends at its decision.
+    renderer = _render_process(calibration, settings.seed) if config.camera.render_process else None
+    # The person waits for the robot's turn for as long as a trial may last at the source's
+    # speed, so the scene never ends before the trial's decision and robot phase (a 40 s tail
+    # ran out under a fast renderer during an always-on trial's third query).
+    tail_s = settings.trial_timeout_s * settings.speed
     scene = SimScene(
         point,
         fps=config.camera.fps,
         seed=settings.seed,
         calibration=calibration,
-        style=HumanStyle.person(settings.seed, tail_s=40.0),
+        style=HumanStyle.person(settings.seed, tail_s=tail_s),
         block_font=config.camera.block_font,
         renderer=renderer,
     )
@@ -245,8 +247,6 @@ async def run_trial(
         await asyncio.wait_for(pipeline.run(), settings.trial_timeout_s)
     except asyncio.TimeoutError:
         log.error("trial timed out", trial=trial_id)
-    finally:
-        source.close()
     stop = pipeline.supervisor.stop_reason or ""
     if stop.startswith("signal "):  # the trial's supervisor took it: the whole run stops
         name = stop.removeprefix("signal ")
@@ -254,6 +254,33 @@ async def run_trial(
     with scene.lock:
         final_world = scene.world.copy()
     return _record(trial_id, scenario, mode, config, recorder, final_world, calibration, started)
+
+
+_render: tuple[bytes, RenderProcess] | None = None
+"""This process's render process and the camera it renders for (see _render_process)."""
+
+
+def _render_process(calibration: Calibration, seed: int) -> RenderProcess:
+    """The render process for this camera, started once per process and reused by its trials:
+    starting one is ~1.2 s of CPU (an interpreter, its imports, the renderer's tables), a tenth
+    of a short trial, and its frames depend only on what each call sends."""
+    global _render
+    key = pickle.dumps((calibration, seed))
+    if _render is not None and _render[0] == key and _render[1].alive:
+        return _render[1]
+    close_render_process()
+    renderer = RenderProcess(calibration, seed=seed)
+    _render = (key, renderer)
+    return renderer
+
+
+def close_render_process() -> None:
+    """End this process's render process (at the end of an evaluation; a worker's ends with
+    the worker)."""
+    global _render
+    if _render is not None:
+        _render[1].close()
+        _render = None
 
 
 def is_confident(decision: Decision) -> bool:
@@ -372,8 +399,14 @@ async def run_eval(
         )
 
     if settings.concurrency <= 1:
-        for i, (scenario, mode) in enumerate(jobs):
-            done(i, await run_trial(base, scenario, mode, settings, out_dir))
+        from assistd.malloc_tuning import FRAMES_ON_HEAP, tune_malloc
+
+        tune_malloc(FRAMES_ON_HEAP)  # as in a worker (_start_worker)
+        try:
+            for i, (scenario, mode) in enumerate(jobs):
+                done(i, await run_trial(base, scenario, mode, settings, out_dir))
+        finally:
+            close_render_process()
     else:
         await _run_in_workers(base, settings, out_dir, jobs, done)
     return [results[i] for i in range(len(jobs))]
@@ -449,11 +482,11 @@ _stop_requested: EventLike | None = None
 
 
 def _start_worker(level: str, fmt: str, stop: EventLike) -> None:
-    from assistd.malloc_tuning import tune_malloc
+    from assistd.malloc_tuning import FRAMES_ON_HEAP, tune_malloc
 
     global _stop_requested
     _stop_requested = stop
-    tune_malloc()
+    tune_malloc(FRAMES_ON_HEAP)  # a worker lives for one evaluation, not a daemon's months
     configure_logging(level, fmt)
 
 

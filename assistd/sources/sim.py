@@ -62,6 +62,8 @@ class SimSource:
         self._continuous = continuous
         self._style = style
         self._scene = scene
+        self._owns_scene = scene is None
+        """A scene passed in is the caller's, render process and all (eval reuses one)."""
         self._next = 0
         self._started = False
         self._anchor: tuple[float, float] | None = None
@@ -127,8 +129,9 @@ class SimSource:
         self._started = False
 
     def close(self) -> None:
-        """End the render process, if the scene has one (for good: no start() after)."""
-        renderer = self._scene.renderer if self._scene is not None else None
+        """End the render process of a scene this source built, if it has one (for good: no
+        start() after)."""
+        renderer = self._scene.renderer if self._scene is not None and self._owns_scene else None
         if isinstance(renderer, RenderProcess):
             renderer.close()
 
