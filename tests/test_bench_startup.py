@@ -24,3 +24,7 @@ def test_both_start_ups_reach_ready_after_their_marks(tmp_path: Path) -> None:
     for name in ("sim-0", "recording-0"):
         assert '"status": "completed"' in (tmp_path / name / "session" / "session.json").read_text()
     assert "READY=1 after" in format_startup(result)
+    # The operator's commands ran to their own exit (status: no daemon there) and were timed.
+    assert set(result["commands"]) == {"version", "status", "check-config"}
+    assert all(0 < c["best_s"] <= c["median_s"] for c in result["commands"].values())
+    assert "commands (process start to exit, median): version " in format_startup(result)

@@ -194,26 +194,32 @@ def test_the_marker_dictionaries_are_opencvs_own() -> None:
     assert set(ARUCO_DICTIONARIES) == {n for n in dir(cv2.aruco) if n.startswith("DICT_")}
 
 
+IMAGE_LIBRARIES = ("numpy", "cv2", "torch", "pyrealsense2")
+LOOP_AND_LOGS = ("asyncio", "structlog", "rich")
+
+
 @pytest.mark.parametrize(
-    ("argv", "exit_code"),
+    ("argv", "exit_code", "unwanted"),
     [
-        (["version"], 0),
-        (["check-config", "configs/sim.toml"], 0),
-        (["status", "--state-file", "/nonexistent/state.json"], 1),  # no daemon there
+        (["version"], 0, IMAGE_LIBRARIES + LOOP_AND_LOGS),
+        (["check-config", "configs/sim.toml"], 0, IMAGE_LIBRARIES),
+        # no daemon there
+        (["status", "--state-file", "/nonexistent/state.json"], 1, IMAGE_LIBRARIES + LOOP_AND_LOGS),
     ],
 )
 def test_commands_that_read_no_images_import_no_opencv_nor_numpy(
-    argv: list[str], exit_code: int
+    argv: list[str], exit_code: int, unwanted: tuple[str, ...]
 ) -> None:
     """What an operator types to see a daemon or a config starts fast (issue 20): none of the
-    image libraries, not even numpy, is imported."""
+    image libraries, not even numpy, is imported; ``version`` and ``status`` log nothing and
+    run no event loop, so neither structlog (nor the rich it brings) nor asyncio loads."""
     code = (
         "import sys\n"
         "from assistd.cli import main\n"
         f"sys.argv = ['assistd', *{argv!r}]\n"
         "try:\n    main()\nexcept SystemExit as e:\n"
         f"    assert (e.code or 0) == {exit_code}, e.code\n"
-        "heavy = sorted(m for m in ('numpy', 'cv2', 'torch', 'pyrealsense2') if m in sys.modules)\n"
+        f"heavy = sorted(m for m in {unwanted!r} if m in sys.modules)\n"
         "print('HEAVY', heavy)\n"
     )
     out = subprocess.run(

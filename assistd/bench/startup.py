@@ -7,7 +7,8 @@ render process, the emulated arm's bring-up) and once on a recording (the demo e
 ``.db3``, played by the real pyrealsense2, no arm). The daemon's log lines are timestamped as
 they arrive, so the time to READY splits into: imports and building the pipeline (until
 "parser ready" or "pipeline built"), the camera's start ("source started"), the arm's bring-up
-("arm ready") and the rest. Then it is stopped with SIGTERM.
+("arm ready") and the rest. Then it is stopped with SIGTERM. Last, the commands an operator
+types (``version``, ``status``, ``check-config``) are timed from process start to exit.
 """
 
 from __future__ import annotations
@@ -110,6 +111,7 @@ def bench_startup(sim_config: Path, runs: int = 3, out: Path | None = None) -> d
         recording = work / "demo.db3"
         export_scenario("demo", recording, seconds=3.0)
         configs = {"sim": sim_config, "recording": _recording_config(work, recording)}
+        results["commands"] = time_commands(sim_config, runs)
         for name, config in configs.items():
             samples = [
                 start_once(config, work / f"{name}-{i}" / "session", _fresh(work / f"{name}-{i}"))
@@ -119,6 +121,38 @@ def bench_startup(sim_config: Path, runs: int = 3, out: Path | None = None) -> d
             results[name] = {"median": samples[len(samples) // 2], "runs": samples}
     results["machine"] = machine(load)
     return results
+
+
+COMMANDS = {
+    "version": (["version"], 0),
+    "status": (["status", "--state-file", "/nonexistent/assistd/state.json"], 1),  # no daemon
+    "check-config": (["check-config"], 0),
+}
+"""What an operator types to see a daemon or a config (issue 20's target: ≤ 0.3 s each), and
+the exit status each must give: a command that failed early would only look fast."""
+
+
+def time_commands(config: Path, runs: int) -> dict[str, dict[str, float]]:
+    """Wall seconds from process start to exit of each of :data:`COMMANDS`, ``runs`` times
+    (at least 3: the first start also reads the bytecode from disk); the median and best."""
+    out: dict[str, dict[str, float]] = {}
+    for name, (argv, expected) in COMMANDS.items():
+        full = [sys.executable, "-m", "assistd", *argv]
+        if name == "check-config":
+            full.append(str(config))
+        times = []
+        for _ in range(max(runs, 3)):
+            started = time.perf_counter()
+            done = subprocess.run(full, capture_output=True, text=True, check=False)
+            times.append(time.perf_counter() - started)
+            if done.returncode != expected:
+                raise RuntimeError(
+                    f"`assistd {' '.join(argv)}` exited {done.returncode}, not {expected}: "
+                    f"{done.stderr.strip()[-300:]}"
+                )
+        times.sort()
+        out[name] = {"median_s": round(times[len(times) // 2], 3), "best_s": round(times[0], 3)}
+    return out
 
 
 def _fresh(folder: Path) -> Path:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import enum
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass
@@ -11,12 +10,12 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
-from assistd.cli.common import _fail, _load, _setup_logging
-from assistd.config import Config
+from assistd.cli.common import _fail, _load_or_default, _setup_logging
 from assistd.errors import AssistdError
 
 if TYPE_CHECKING:
     from assistd.arms.base import Arm
+    from assistd.config import Config
 
 arm_app = typer.Typer(
     help="Arm bring-up with the controller's own code: status, home, gripper, pick-place. "
@@ -57,7 +56,7 @@ def _arm_options(
         bool, typer.Option("--sim", help="Use the firmware emulator (arm.kind = sim).")
     ] = False,
 ) -> None:
-    cfg = _load(config) if config else Config()
+    cfg = _load_or_default(config)
     kind = "sim" if sim else "mycobot" if port is not None else cfg.arm.kind
     cfg = cfg.model_copy(update={"arm": cfg.arm.model_copy(update={"kind": kind})})
     _setup_logging(cfg)
@@ -89,6 +88,8 @@ def _arm_run(
         return await command(options, dry)
 
     try:
+        import asyncio
+
         result = asyncio.run(go())
     except SafetyViolation as exc:
         typer.echo(f"error: refused before moving: {exc}", err=True)

@@ -5,7 +5,6 @@ Each command runs one bench and prints its figures as JSON (--json) or as the te
 
 from __future__ import annotations
 
-import asyncio
 import enum
 import json
 from collections.abc import Callable, Coroutine
@@ -34,6 +33,8 @@ def _run_and_show(
 ) -> None:
     """Run an asynchronous bench with only errors logged, then show its figures."""
     _setup_logging(level="error")
+    import asyncio
+
     _show(asyncio.run(bench), json_out, text)
 
 
@@ -386,6 +387,8 @@ def format_startup(r: dict[str, Any]) -> str:
             f"{name}: READY=1 after {m['ready_s']} s (median of {len(r[name]['runs'])}; "
             f"{steps or 'no marks'})"
         )
+    commands = ", ".join(f"{k} {v['median_s']} s" for k, v in r["commands"].items())
+    lines.append(f"commands (process start to exit, median): {commands}")
     return "\n".join(lines)
 
 

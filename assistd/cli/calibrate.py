@@ -3,7 +3,6 @@ own blocks (symbols)."""
 
 from __future__ import annotations
 
-import asyncio
 from pathlib import Path
 from typing import Annotated
 
@@ -81,6 +80,8 @@ def _calibrate_handeye(config: Path, poses: int | None, out: Path | None, verify
     from assistd.calibrate.handeye.command import run_calibration
 
     try:
+        import asyncio
+
         outcome = asyncio.run(run_calibration(cfg, poses=poses, out=out, verify_after=verify))
     except AssistdError as exc:
         _fail(exc)

@@ -1,18 +1,21 @@
 """What the command modules share: config loading, the one-line error exit, logging set-up,
-the model key check and the options several commands take."""
+the model key check and the options several commands take. The config models and structlog
+are imported where used: ``assistd status`` and ``version`` need neither."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
-from pydantic import SecretStr
 
-from assistd.config import Config, load_config, resolve_api_key
 from assistd.errors import AssistdError, ConfigError, RecordingError, SessionError
-from assistd.logs import configure_logging, register_secret
+
+if TYPE_CHECKING:  # pydantic, the config models and structlog load when a command uses them
+    from pydantic import SecretStr
+
+    from assistd.config import Config
 
 _log_override: list[str] = []
 """The level -v / --log-level asked for (at most one entry): it wins over every default."""
@@ -51,10 +54,21 @@ def _fail(exc: AssistdError) -> NoReturn:
 
 
 def _load(path: Path, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Config:
+    from assistd.config import load_config
+
     try:
         return load_config(path, overrides)
     except AssistdError as exc:
         _fail(exc)
+
+
+def _load_or_default(path: Path | None) -> Config:
+    """The config file's, or the defaults (the simulator) without one."""
+    if path is not None:
+        return _load(path)
+    from assistd.config import Config
+
+    return Config()
 
 
 def _check_key(config: Config) -> None:
@@ -62,12 +76,16 @@ def _check_key(config: Config) -> None:
     what is wrong, else register it for scrubbing. Nothing that does not plan needs it."""
     if config.planner.kind != "openai":
         return
+    from assistd.config import resolve_api_key
+
     _register_secret(lambda: resolve_api_key(config.planner))
 
 
 def _register_secret(resolve: Callable[[], SecretStr | None]) -> None:
     """Resolve a secret (the API key, the page's token): exit 2 with the one line naming what
     is wrong, else register it, so that no log line or record ever shows it."""
+    from assistd.logs import register_secret
+
     try:
         secret = resolve()
     except ConfigError as exc:
@@ -79,6 +97,8 @@ def _register_secret(resolve: Callable[[], SecretStr | None]) -> None:
 def _setup_logging(config: Config | None = None, level: str | None = None) -> None:
     """Logging as the config's ``[logging]`` says, at ``level`` when a command wants its own
     default; -v / --log-level win over both."""
+    from assistd.logs import configure_logging
+
     default = level or (config.logging.level if config is not None else "info")
     fmt = config.logging.format if config is not None else "console"
     configure_logging(_log_override[0] if _log_override else default, fmt)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import enum
 import signal
 import time
@@ -11,8 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
-from assistd.cli.common import _check_key, _fail, _load, _setup_logging
-from assistd.config import Config, PlannerConfig
+from assistd.cli.common import _check_key, _fail, _load_or_default, _setup_logging
 from assistd.errors import AssistdError, ConfigError, Interrupted
 
 
@@ -50,13 +48,15 @@ def eval_command(
     from assistd.eval.report import write_results
     from assistd.eval.runner import EvalSettings, parse_modes, run_eval
 
-    base = _load(config) if config else Config()
+    base = _load_or_default(config)
     updates: dict[str, Any] = {"kind": planner.value}
     if base_url is not None:
         updates["base_url"] = base_url
     if model is not None:
         updates["model"] = model
     try:  # validated as if written in the file (a --base-url with user:password@ is refused)
+        from assistd.config import PlannerConfig
+
         planner_config = PlannerConfig.model_validate({**base.planner.model_dump(), **updates})
     except (ConfigError, ValueError) as exc:
         _fail(ConfigError(f"--base-url: {exc}"))
@@ -68,6 +68,8 @@ def eval_command(
             suite=suite, modes=parse_modes(modes), concurrency=concurrency, seed=seed, limit=limit
         )
         started = time.monotonic()
+        import asyncio
+
         trials = asyncio.run(run_eval(base, settings, out, progress=typer.echo))
         meta = {
             "suite": suite,

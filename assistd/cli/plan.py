@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import asyncio
 import enum
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from assistd.cli.common import _check_key, _fail, _load
-from assistd.config import Config
+from assistd.cli.common import _check_key, _fail, _load_or_default
 from assistd.errors import AssistdError
 
 
@@ -56,11 +54,13 @@ def plan_event(
     """
     from assistd.plan_event import plan_recorded, report
 
-    cfg = _load(config) if config else Config()
+    cfg = _load_or_default(config)
     _check_key(
         cfg.model_copy(update={"planner": cfg.planner.model_copy(update={"kind": planner.value})})
     )
     try:
+        import asyncio
+
         event, request, result = asyncio.run(
             plan_recorded(
                 event_dir,

@@ -3,7 +3,6 @@ live camera to a recording."""
 
 from __future__ import annotations
 
-import asyncio
 import enum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -18,13 +17,14 @@ from assistd.cli.common import (
     _fail,
     _is_bad_input,
     _load,
+    _load_or_default,
     _register_secret,
     _setup_logging,
 )
-from assistd.config import Config, RecordingCamera
 from assistd.errors import AssistdError, ConfigError, RecordingError
 
 if TYPE_CHECKING:
+    from assistd.config import Config
     from assistd.types import Decision  # numpy, which version/status/check-config do not need
 
 
@@ -136,10 +136,12 @@ def replay(
     are re-planned as recorded (not re-detected), one line each."""
     if not source.exists():
         _fail(RecordingError(f"{source}: no such recording or session directory"))
-    base = _load(config) if config else Config()
+    base = _load_or_default(config)
     if (source / "session.json").is_file():
         _replan_session(source, base, planner.value)
         return
+    from assistd.config import RecordingCamera
+
     camera = RecordingCamera(path=source, real_time=speed is Speed.realtime)
     cfg = base.model_copy(
         update={
@@ -185,6 +187,8 @@ def _replan_session(session: Path, base: Config, planner: str) -> None:
         return
     for event_dir in events:
         try:
+            import asyncio
+
             _, _, result = asyncio.run(
                 plan_recorded(
                     event_dir, planner, None, base, session=session if planner == "replay" else None
@@ -309,6 +313,8 @@ def _run_pipeline(
             session.close("stopped")
         raise
     try:
+        import asyncio
+
         code = asyncio.run(pipeline.run())
     except signals.StopRequested:  # asked twice before the supervisor's handlers took over
         if session is not None:

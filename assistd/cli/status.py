@@ -11,8 +11,7 @@ from typing import Annotated
 import typer
 
 from assistd import __version__
-from assistd.cli.common import _check_key, _fail, _load
-from assistd.config import effective_config
+from assistd.cli.common import _check_key, _fail, _load, _setup_logging
 from assistd.errors import AssistdError
 
 
@@ -20,6 +19,8 @@ def check_config(
     file: Annotated[Path, typer.Argument(help="TOML config file to validate.")],
 ) -> None:
     """Validate a config file and print the effective config (secrets masked) as JSON."""
+    from assistd.config import effective_config
+
     cfg = _load(file)
     _check_key(cfg)
     typer.echo(json.dumps(effective_config(cfg), indent=2, sort_keys=True, default=str))
@@ -58,9 +59,10 @@ def status(
 
     Exit 0 when the daemon is running and publishing; 1 when it is stale, dead, stopped or
     there is no state to read."""
-    from assistd.config import state_file_candidates
-    from assistd.state import StateError, describe, health, read_state
+    from assistd.state import StateError, describe, health, read_state, state_file_candidates
 
+    if config is not None:
+        _setup_logging()  # reading a config may warn
     path = state_file or (_load(config).supervisor.resolved_state_file() if config else None)
     if path is None:
         candidates = state_file_candidates()

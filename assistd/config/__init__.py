@@ -28,13 +28,10 @@ from assistd.config.loading import (
     parse_config,
 )
 from assistd.config.paths import (
-    SYSTEM_STATE_FILE,
     ConfigPath,
     KeyFilePath,
     PositiveSeconds,
     Section,
-    default_state_file,
-    state_file_candidates,
     unset_variables,
 )
 from assistd.config.sections import (
@@ -56,6 +53,7 @@ from assistd.config.sections import (
     UiConfig,
     parse_listen,
 )
+from assistd.state import SYSTEM_STATE_FILE, default_state_file, state_file_candidates
 
 __all__ = [
     "DEFAULT_API_KEY_ENV",

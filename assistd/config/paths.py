@@ -52,35 +52,3 @@ PositiveSeconds = Annotated[float, Field(gt=0)]
 
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
-
-
-# --- camera ---------------------------------------------------------------------------------
-
-
-SYSTEM_STATE_FILE = Path("/run/assistd/state.json")
-"""Where the systemd unit's daemon publishes (``RuntimeDirectory=assistd``)."""
-
-
-def default_state_file() -> Path:
-    """Where the daemon publishes its state: ``$RUNTIME_DIRECTORY`` under systemd, else the
-    per-user runtime folder, else ``/tmp/assistd-$UID``. Anyone can create that last one
-    first (or plant a symlink there): :class:`assistd.state.StateFile` creates it 0700 and
-    refuses it unless it is a real directory of this user's, writable by nobody else."""
-    runtime = os.environ.get("RUNTIME_DIRECTORY")
-    if runtime:
-        return Path(runtime.split(":")[0]) / "state.json"
-    xdg = os.environ.get("XDG_RUNTIME_DIR")
-    if xdg:
-        return Path(xdg) / "assistd" / "state.json"
-    return Path(f"/tmp/assistd-{os.getuid()}") / "state.json"
-
-
-def state_file_candidates() -> list[Path]:
-    """Where ``assistd status`` looks, in order: ``$RUNTIME_DIRECTORY``, the system service's
-    ``/run/assistd/state.json``, then the per-user default (a shell has no
-    ``$RUNTIME_DIRECTORY``, yet the service it asks about publishes under /run)."""
-    runtime = os.environ.get("RUNTIME_DIRECTORY")
-    found = [Path(runtime.split(":")[0]) / "state.json"] if runtime else []
-    found.append(SYSTEM_STATE_FILE)
-    found.append(default_state_file())
-    return list(dict.fromkeys(found))

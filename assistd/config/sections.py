@@ -20,11 +20,11 @@ from assistd.config.paths import (
     KeyFilePath,
     PositiveSeconds,
     Section,
-    default_state_file,
 )
 from assistd.errors import ConfigError
 from assistd.fonts import typeface
 from assistd.package_data import CALIBRATION_DIR
+from assistd.state import default_state_file
 
 
 class Backoff(Section):
