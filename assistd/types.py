@@ -111,6 +111,9 @@ class Intrinsics:
         """
         p = np.asarray(points, dtype=np.float64)
         with np.errstate(divide="ignore", invalid="ignore"):
+            if not self.distorted:  # the same operations in one pass (the renderer's hot path)
+                pinhole: _F64 = p[..., :2] / p[..., 2:3] * (self.fx, self.fy) + (self.ppx, self.ppy)
+                return pinhole
             x, y = p[..., 0] / p[..., 2], p[..., 1] / p[..., 2]
             if self.distorted:
                 x, y = _distort(self, x, y)

@@ -6,6 +6,7 @@ culls back faces and rasterises the rest (see :mod:`assistd.sim.render`).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -62,23 +63,36 @@ def cylinder_faces(cyl: Cylinder) -> list[Face]:
     if length < 1e-9:
         return []
     axis /= length
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(axis, helper)
+    helper = (1.0, 0.0, 0.0) if abs(axis[0]) < 0.9 else (0.0, 1.0, 0.0)
+    e1 = _cross(axis, helper)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis, e1)
-    n = max(cyl.sides, 3)
-    theta = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    ring = cyl.radius * (np.outer(np.cos(theta), e1) + np.outer(np.sin(theta), e2))
-    mid = theta + np.pi / n
-    radial = np.outer(np.cos(mid), e1) + np.outer(np.sin(mid), e2)
+    e2 = _cross(axis, e1)
+    cos_t, sin_t, cos_m, sin_m = _ring(max(cyl.sides, 3))
+    ring = cyl.radius * (np.outer(cos_t, e1) + np.outer(sin_t, e2))
+    radial = np.outer(cos_m, e1) + np.outer(sin_m, e2)
     bottom, top = p0 + ring, p1 + ring
-    faces: list[Face] = [
-        (np.array([bottom[i], bottom[(i + 1) % n], top[(i + 1) % n], top[i]]), radial[i])
-        for i in range(n)
-    ]
+    # Side i: bottom i, bottom i+1, top i+1, top i (n×4×3 in one go: the arm has ~7 a frame).
+    quads = np.stack((bottom, np.roll(bottom, -1, 0), np.roll(top, -1, 0), top), axis=1)
+    faces: list[Face] = list(zip(quads, radial, strict=True))
     faces.append((bottom, -axis))
     faces.append((top, axis))
     return faces
+
+
+@functools.cache
+def _ring(n: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """cos and sin of a ``n``-gon's vertex angles and of its sides' mid-angles."""
+    theta = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    mid = theta + np.pi / n
+    return np.cos(theta), np.sin(theta), np.cos(mid), np.sin(mid)
+
+
+def _cross(a: FloatArray, b: FloatArray | tuple[float, float, float]) -> FloatArray:
+    """``np.cross`` of two 3-vectors, the same products and differences without its
+    per-call overhead (the arm's cylinders call it twice each, every frame)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def newell_normal(verts: FloatArray) -> FloatArray:
