@@ -79,10 +79,10 @@ def test_status_finds_the_service_where_systemd_puts_its_state(
 ) -> None:
     # /run/assistd/ is the unit's RuntimeDirectory; a shell has no $RUNTIME_DIRECTORY. The
     # system path is pointed into tmp_path: the test must not write under /run.
-    import assistd.config.paths
+    import assistd.state
 
     system = tmp_path / "run" / "assistd" / "state.json"
-    monkeypatch.setattr(assistd.config.paths, "SYSTEM_STATE_FILE", system)
+    monkeypatch.setattr(assistd.state, "SYSTEM_STATE_FILE", system)
     monkeypatch.delenv("RUNTIME_DIRECTORY", raising=False)
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "user"))
     runner = CliRunner()
