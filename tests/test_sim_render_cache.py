@@ -73,13 +73,19 @@ def _same(a: Frame, b: Frame) -> bool:
     return np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth)
 
 
+def _count_calls(monkeypatch: pytest.MonkeyPatch, renderer: Renderer, method: str) -> list[int]:
+    """A list that grows by one each time ``renderer``'s ``method`` runs (it still runs)."""
+    calls: list[int] = []
+    real = getattr(renderer, method)
+    monkeypatch.setattr(renderer, method, lambda *a: calls.append(1) or real(*a))
+    return calls
+
+
 def test_cached_world_and_layers_give_the_frames_of_drawing_everything(
     cal: Calibration, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     cached = Renderer(cal, seed=5)
-    drawn: list[int] = []
-    draw_block = cached._block
-    monkeypatch.setattr(cached, "_block", lambda *a: drawn.append(1) or draw_block(*a))
+    drawn = _count_calls(monkeypatch, cached, "_block")
     blocks_per_frame = []
     for n, (world, hand, arm) in enumerate(_frames(cal)):
         before = len(drawn)
@@ -95,9 +101,7 @@ def test_thin_faces_z_tested_pixel_by_pixel_match_the_dense_test(
     cal: Calibration, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     sparse = Renderer(cal, seed=5)
-    calls: list[int] = []
-    sparse_test = sparse._depth_test_sparse
-    monkeypatch.setattr(sparse, "_depth_test_sparse", lambda *a: calls.append(1) or sparse_test(*a))
+    calls = _count_calls(monkeypatch, sparse, "_depth_test_sparse")
     frames = [sparse.render(w, h + a, frame_number=n) for n, (w, h, a) in enumerate(_frames(cal))]
     assert calls, "no face took the pixel-by-pixel path"
     monkeypatch.setattr(render_module, "_SPARSE_MIN_PX", 10**9)  # every face dense

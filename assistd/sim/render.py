@@ -523,14 +523,7 @@ class Renderer(RendererBase):
         cv2.fillConvexPoly(mask, np.rint(local * 16).astype(np.int32), 1, cv2.LINE_8, 4)
         if mask.size > _SPARSE_MIN_PX and 4 * cv2.countNonZero(mask) < mask.size:
             return self._depth_test_sparse(target, mask, roi, normal, d, vertex_z)
-        # z-depth of the plane n·X = d along the ray (rx, ry, 1): z = d / (n·r).
-        denom = self._rx[x0:x1][None, :] * np.float32(normal[0])
-        denom = denom + self._ry[y0:y1][:, None] * np.float32(normal[1])
-        denom += np.float32(normal[2])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.float32(d) / denom
-        lo, hi = float(vertex_z.min()) - _EXTRAPOLATE_M, float(vertex_z.max()) + _EXTRAPOLATE_M
-        np.clip(z, np.float32(lo), np.float32(hi), out=z)
+        z = _plane_depth(self._rx[x0:x1][None, :], self._ry[y0:y1][:, None], normal, d, vertex_z)
         zroi = target.zbuf[y0:y1, x0:x1]
         vis = mask.view(np.bool_)
         vis &= z < zroi
@@ -552,13 +545,7 @@ class Renderer(RendererBase):
         pixel, so the same depths and the same pixels."""
         x0, y0, x1, y1 = roi
         ys, xs = np.nonzero(mask)
-        denom = self._rx[x0 + xs] * np.float32(normal[0])
-        denom = denom + self._ry[y0 + ys] * np.float32(normal[1])
-        denom += np.float32(normal[2])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.float32(d) / denom
-        lo, hi = float(vertex_z.min()) - _EXTRAPOLATE_M, float(vertex_z.max()) + _EXTRAPOLATE_M
-        np.clip(z, np.float32(lo), np.float32(hi), out=z)
+        z = _plane_depth(self._rx[x0 + xs], self._ry[y0 + ys], normal, d, vertex_z)
         zroi = target.zbuf[y0:y1, x0:x1]
         seen = (z < zroi[ys, xs]) & (z > NEAR_M)
         ys, xs = ys[seen], xs[seen]
@@ -575,6 +562,20 @@ class Renderer(RendererBase):
 
 
 # --- helpers --------------------------------------------------------------------------------
+
+
+def _plane_depth(rx: F32, ry: F32, normal: FloatArray, d: float, vertex_z: FloatArray) -> F32:
+    """z-depth of the plane n·X = d along the rays (rx, ry, 1), z = d / (n·r), kept within
+    :data:`_EXTRAPOLATE_M` of the face's vertices' depths (float32; ``rx`` and ``ry`` broadcast:
+    a box's row and column, or one pair per pixel)."""
+    denom = rx * np.float32(normal[0])
+    denom = denom + ry * np.float32(normal[1])
+    denom += np.float32(normal[2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z: F32 = np.float32(d) / denom
+    lo, hi = float(vertex_z.min()) - _EXTRAPOLATE_M, float(vertex_z.max()) + _EXTRAPOLATE_M
+    np.clip(z, np.float32(lo), np.float32(hi), out=z)
+    return z
 
 
 def _fill(image: U8, where: npt.NDArray[np.bool_], colour: BGR) -> None:
