@@ -308,9 +308,11 @@ async def test_a_serial_port_that_goes_silent_or_away_mid_motion_fails_the_decis
     # The demo: ev0001 waits, the arm moves for ev0002 and the fault comes mid-motion; then
     # the person sets up "4-6=" (nothing to complete: ev0003 waits). The person's pause must
     # outlast the failing robot phase, while which the monitor is gated: pymycobot spends
-    # 1.5 s of wall time (~3 s simulated) on every unanswered command, a hung-up port none.
+    # 1.5 s of wall time on every unanswered command, a hung-up port none. The simulated
+    # clock is held to 2x wall time, so that is at most 3 s simulated however fast the
+    # renderer is (uncapped, a fast one ran the pause out before the robot phase ended).
     wait_s = 24.0 if fault == "silent" else 10.0
-    config = write_loop_config(tmp_path, person_wait_s=wait_s)
+    config = write_loop_config(tmp_path, person_wait_s=wait_s, speed=2.0)
     marks: dict[str, int] = {}
 
     async def fault_mid_motion(pipeline: Pipeline) -> None:
