@@ -273,15 +273,23 @@ class Renderer(RendererBase):
         while they are the same primitives."""
         key = tuple(primitives)
         cached = self._layer_cache.get(index)
-        if cached is None or cached.key != key:
+        if cached is not None and cached.key == key:
+            return cached.target
+        if cached is None:
             target = _Target.of(
-                np.zeros((self._h, self._w, 3), np.uint8),
+                np.empty((self._h, self._w, 3), np.uint8),
                 np.full((self._h, self._w), np.inf, np.float32),
             )
-            for prim in primitives:
-                self._primitive(target, prim)
-            cached = self._layer_cache[index] = _Cached(key, target)
-        return cached.target
+        else:
+            # Redrawn on the last drawing's images: only its box holds depths to clear, and a
+            # colour counts only where a depth was written with it (see _Target.composite).
+            target = cached.target
+            target.zbuf[target.row_lo : target.row_hi, target.col_lo : target.col_hi] = np.inf
+            target = _Target.of(target.color, target.zbuf)
+        for prim in primitives:
+            self._primitive(target, prim)
+        self._layer_cache[index] = _Cached(key, target)
+        return target
 
     # --- blocks -------------------------------------------------------------------------
 
