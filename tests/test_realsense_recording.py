@@ -108,8 +108,38 @@ async def test_frames_are_owned_copies_and_holding_them_does_not_stall(recording
     assert len(got) == COUNT
     for frame in got:
         for array in (frame.color, frame.depth):
-            assert array.base is None and array.flags.owndata and array.flags.c_contiguous
+            # numpy's own memory (assistd's frame pool), not a buffer of the SDK's
+            assert isinstance(memory_owner(array), np.ndarray) and array.flags.c_contiguous
+    owners = {id(memory_owner(frame.color)) for frame in got}
+    assert len(owners) == COUNT  # a held frame's buffer is never handed out again
     assert not np.shares_memory(got[0].color, got[1].color)
+
+
+async def test_a_frame_dropped_gives_its_buffers_back_to_the_pool(
+    recording: Path, frames: list[Frame]
+) -> None:
+    source = source_for(recording)
+    await source.start()
+    try:
+        got = []
+        for _ in range(COUNT):
+            frame = await source.read()
+            got.append((frame.color.sum(), frame.depth.sum()))
+            del frame
+    finally:
+        await source.stop()
+    assert got == [(f.color.sum(), f.depth.sum()) for f in frames]  # each filled as written
+    stats = source.frame_pool.stats()
+    assert sorted(stats) == ["120x160 uint16", "120x160x3 uint8"]
+    assert all(s.taken == COUNT and s.allocated <= 2 for s in stats.values()), stats
+
+
+def memory_owner(array: np.ndarray) -> object:
+    """What holds an array's memory: the end of its base chain, through a memoryview."""
+    base: object = array
+    while isinstance(base, np.ndarray) and base.base is not None:
+        base = base.base
+    return base.obj if isinstance(base, memoryview) else base
 
 
 async def test_end_of_stream_is_detected_promptly_not_by_timeout(recording: Path) -> None:

@@ -71,7 +71,7 @@ class _Small:
 
 
 class ActivityMeter:
-    """Stateful: holds the previous image for flow and the baseline depth for intrusion."""
+    """Stateful, for one thread: the previous image for flow, the baseline depth for intrusion."""
 
     def __init__(self, params: ActivityParams, roi: RoiSource = None) -> None:
         self.params = params
@@ -82,6 +82,8 @@ class ActivityMeter:
         self._baseline: npt.NDArray[np.float32] | None = None
         self._size: tuple[int, int] | None = None
         self._roi_small: tuple[slice, slice] = (slice(None), slice(None))
+        self._gray_full: npt.NDArray[np.uint8] | None = None
+        """Full-size grayscale, reused every frame (300 KB: glibc would map and unmap it)."""
 
     def _configure(self, frame: Frame) -> tuple[int, int]:
         height, width = frame.depth.shape
@@ -101,9 +103,11 @@ class ActivityMeter:
         """Grayscale at a fixed mean brightness, and median-filtered depth in mm."""
         if self._size is None:
             self._size = self._configure(frame)
-        gray = cv2.resize(
-            cv2.cvtColor(frame.color, cv2.COLOR_BGR2GRAY), self._size, interpolation=cv2.INTER_AREA
-        )
+        full = self._gray_full
+        if full is None or full.shape != frame.color.shape[:2]:
+            full = self._gray_full = np.empty(frame.color.shape[:2], np.uint8)
+        cv2.cvtColor(frame.color, cv2.COLOR_BGR2GRAY, dst=full)
+        gray = cv2.resize(full, self._size, interpolation=cv2.INTER_AREA)
         mean = float(gray[self._roi_small].mean()) or 1.0
         normalised = np.asarray(cv2.convertScaleAbs(gray, alpha=_MEAN_BRIGHTNESS / mean), np.uint8)
         depth = cv2.medianBlur(

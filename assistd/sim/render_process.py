@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from assistd.errors import SourceError
+from assistd.frame_pool import FramePool
 from assistd.geometry.calibration import Calibration
 from assistd.logs import get_logger
 from assistd.sim.primitives import Primitive
@@ -57,6 +58,7 @@ class RenderProcess(RendererBase):
         self._process.start()
         child.close()
         self._lock = threading.Lock()
+        self.frame_pool = FramePool()  # the frames' buffers, reused once no stage holds them
         self._finalizer = weakref.finalize(self, _shut_down, self._process, self._conn)
         log.debug("render process started", pid=self._process.pid)
 
@@ -82,8 +84,8 @@ class RenderProcess(RendererBase):
                 reply = self._conn.recv()
                 if not isinstance(reply, BaseException):
                     k = self.intrinsics
-                    color = np.empty((k.height, k.width, 3), np.uint8)
-                    depth = np.empty((k.height, k.width), np.uint16)
+                    color = self.frame_pool.take((k.height, k.width, 3), np.uint8)
+                    depth = self.frame_pool.take((k.height, k.width), np.uint16)
                     # Flat views: a memoryview's length is its first dimension's.
                     self._conn.recv_bytes_into(color.reshape(-1))
                     self._conn.recv_bytes_into(depth.reshape(-1))

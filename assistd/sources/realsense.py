@@ -24,6 +24,7 @@ from pathlib import Path
 
 from assistd.config import RealSenseCamera, RecordingCamera
 from assistd.errors import CameraError, EndOfStream, FrameTimeout, RecordingError, SourceError
+from assistd.frame_pool import FramePool
 from assistd.logs import get_logger
 
 # Called through their modules, where a test can stand in for the camera.
@@ -54,6 +55,8 @@ class RealSenseSource:
     def __init__(self, config: RealSenseCamera | RecordingCamera) -> None:
         self._config = config
         self._stream: StartedStream | None = None
+        self.frame_pool = FramePool()
+        """The frames' colour and depth buffers, reused once no stage holds them."""
         self._closing = threading.Event()
         # Serialises SDK calls between a waiting worker thread and stop().
         self._sdk_lock = threading.Lock()
@@ -228,7 +231,7 @@ class RealSenseSource:
                 finished = playback_finished(stream.playback)
                 ok, frameset = stream.pipeline.try_wait_for_frames(_POLL_MS)
             if ok:
-                frame = to_frame(stream, frameset, arrived=time.monotonic())
+                frame = to_frame(stream, frameset, time.monotonic(), self.frame_pool)
                 if stream.playback is not None:
                     frame = dataclasses.replace(frame, timestamp=frame.device_time_ms / 1000.0)
                 return frame

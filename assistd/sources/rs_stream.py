@@ -8,9 +8,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 
 from assistd.errors import RecordingError
+from assistd.frame_pool import FramePool
 from assistd.sources.rs_sdk import rs
 from assistd.types import (
     DISTORTION_MODELS,
@@ -33,7 +35,7 @@ class StartedStream:
     intrinsics: Intrinsics
     depth_scale: float
     serial: str
-    to_bgr: Callable[[Any], ColorImage]
+    to_bgr: Callable[[Any, ColorImage], None]
     playback: Any | None
     recorded_frames: int | None = None
     """Colour frames the recording holds (a .db3's own index), None when unknown."""
@@ -77,38 +79,44 @@ def _same_view(depth_intr: Any, color_intr: Any, depth: Any, color: Any) -> bool
     return bool(list(extrinsics.rotation) == identity and list(extrinsics.translation) == [0.0] * 3)
 
 
-def _bgr_converter(fmt: Any, source: str) -> Callable[[Any], ColorImage]:
-    """A copying colour-frame → BGR array function for the stream's pixel format."""
-    views: dict[Any, Callable[[np.ndarray[Any, Any]], np.ndarray[Any, Any]]] = {
-        rs.format.bgr8: lambda a: a,
-        rs.format.rgb8: lambda a: a[..., ::-1],
-        rs.format.bgra8: lambda a: a[..., :3],
-        rs.format.rgba8: lambda a: a[..., 2::-1],
+def _bgr_converter(fmt: Any, source: str) -> Callable[[Any, ColorImage], None]:
+    """A function that copies a colour frame, as BGR, into an array of its size."""
+    conversions = {
+        rs.format.rgb8: cv2.COLOR_RGB2BGR,
+        rs.format.bgra8: cv2.COLOR_BGRA2BGR,
+        rs.format.rgba8: cv2.COLOR_RGBA2BGR,
     }
-    view = views.get(fmt)
-    if view is None:
+    if fmt == rs.format.bgr8:
+        return lambda color_frame, out: np.copyto(out, np.asanyarray(color_frame.get_data()))
+    code = conversions.get(fmt)
+    if code is None:
         raise RecordingError(
             f"{source}: colour format {fmt} is not supported (bgr8, rgb8, bgra8 or rgba8 are)"
         )
 
-    def convert(color_frame: Any) -> ColorImage:
-        # The copy detaches the pixels from the SDK pool (it starves after ~32 held framesets).
-        out: ColorImage = np.ascontiguousarray(view(np.asanyarray(color_frame.get_data())))
-        return out.copy() if not out.flags.owndata else out
+    def convert(color_frame: Any, out: ColorImage) -> None:
+        # OpenCV's swap is ~100x numpy's strided copy of a[..., ::-1] (2.9 ms at 640x480).
+        cv2.cvtColor(np.asanyarray(color_frame.get_data()), code, dst=out)
 
     return convert
 
 
-def to_frame(stream: StartedStream, frameset: Any, arrived: float) -> Frame:
+def to_frame(stream: StartedStream, frameset: Any, arrived: float, pool: FramePool) -> Frame:
     """An owned Frame. Its timestamp is the arrival time for a live camera and the recorded
     time for playback, so the event monitor times a replay the same at any speed."""
     if stream.align is not None:
         frameset = stream.align.process(frameset)
     color = frameset.get_color_frame()
     depth = frameset.get_depth_frame()
-    depth_pixels: DepthImage = np.asanyarray(depth.get_data()).copy()
+    # The copies detach the pixels from the SDK's pool (it starves after ~32 held framesets)
+    # into buffers of ours, reused once no stage holds them (assistd/frame_pool.py).
+    depth_in = np.asanyarray(depth.get_data())
+    depth_pixels: DepthImage = pool.take(depth_in.shape, np.uint16)
+    np.copyto(depth_pixels, depth_in)
+    color_pixels: ColorImage = pool.take((color.get_height(), color.get_width(), 3), np.uint8)
+    stream.to_bgr(color, color_pixels)
     return Frame(
-        color=stream.to_bgr(color),
+        color=color_pixels,
         depth=depth_pixels,
         depth_scale=stream.depth_scale,
         intrinsics=stream.intrinsics,
