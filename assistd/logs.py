@@ -5,6 +5,10 @@ Secrets registered with :func:`register_secret` are replaced by ``***`` in every
 whatever field or message they appear in, and in whatever form (escaped, URL-encoded, inside
 exception text or a library's log record): the last line of defence for the API key.
 :func:`scrub` is that one scrub, used as well for every record assistd writes to disk.
+
+structlog (and the rich it imports, ~0.15 s) loads at the first log line, not before: a
+command that logs nothing (``version``, ``status``, ``check-config`` on a good file) starts
+without it.
 """
 
 from __future__ import annotations
@@ -15,8 +19,6 @@ import re
 import sys
 from collections.abc import Iterable, MutableMapping
 from typing import Any, TextIO
-
-import structlog
 
 _secrets: set[str] = set()
 _MIN_SECRET = 4
@@ -125,17 +127,41 @@ class _CurrentStderr:
         sys.stderr.flush()
 
 
+_pending: tuple[int, str, Any] | None = None
+"""The configuration :func:`configure_logging` asked for, until structlog is loaded."""
+
+
 def configure_logging(
     level: str = "info", fmt: str = "console", stream: TextIO | None = None
 ) -> None:
-    """Configure structlog (and the stdlib root logger, which third-party libraries use)."""
+    """Configure structlog (and the stdlib root logger, which third-party libraries use).
+    structlog itself is configured when it is first needed (at once if already loaded)."""
+    global _pending
     numeric = logging.getLevelName(level.upper())
+    out: Any = stream or _CurrentStderr()
+    _pending = (numeric, fmt, out)
+    if "structlog" in sys.modules:
+        _configure_structlog()
+    # Route stdlib logging (pymycobot, httpx, ultralytics) through the same level and stream.
+    root = logging.getLogger()
+    handler = logging.StreamHandler(out)
+    handler.setFormatter(_ScrubFormatter())
+    root.handlers[:] = [handler]
+    root.setLevel(max(numeric, logging.WARNING))
+
+
+def _configure_structlog() -> None:
+    global _pending
+    import structlog
+
+    if _pending is None:
+        return
+    (numeric, fmt, out), _pending = _pending, None
     renderer: Any = (
         structlog.processors.JSONRenderer()
         if fmt == "json"
         else structlog.dev.ConsoleRenderer(colors=False)
     )
-    out: Any = stream or _CurrentStderr()
     structlog.configure(
         processors=[
             structlog.contextvars.merge_contextvars,
@@ -148,14 +174,27 @@ def configure_logging(
         logger_factory=structlog.PrintLoggerFactory(out),
         cache_logger_on_first_use=False,
     )
-    # Route stdlib logging (pymycobot, httpx, ultralytics) through the same level and stream.
-    root = logging.getLogger()
-    handler = logging.StreamHandler(out)
-    handler.setFormatter(_ScrubFormatter())
-    root.handlers[:] = [handler]
-    root.setLevel(max(numeric, logging.WARNING))
+
+
+class _Logger:
+    """structlog's logger for ``name``, loaded (with structlog) at its first use; it follows
+    :func:`configure_logging` even when created at import time."""
+
+    def __init__(self, name: str, bound: dict[str, Any]) -> None:
+        self._args = (name, bound)
+
+    def __getattr__(self, attr: str) -> Any:
+        if _pending is not None:
+            _configure_structlog()
+        real = self.__dict__.get("_real")
+        if real is None:
+            import structlog
+
+            name, bound = self._args
+            real = self.__dict__["_real"] = structlog.get_logger(name, **bound)
+        return getattr(real, attr)
 
 
 def get_logger(name: str, **bound: Any) -> Any:
-    """A lazy logger: it follows :func:`configure_logging` even when created at import time."""
-    return structlog.get_logger(name, **bound)
+    """A lazy logger (see :class:`_Logger`)."""
+    return _Logger(name, bound)

@@ -201,18 +201,23 @@ LOOP_AND_LOGS = ("asyncio", "structlog", "rich")
 @pytest.mark.parametrize(
     ("argv", "exit_code", "unwanted"),
     [
-        (["version"], 0, IMAGE_LIBRARIES + LOOP_AND_LOGS),
-        (["check-config", "configs/sim.toml"], 0, IMAGE_LIBRARIES),
+        (["version"], 0, IMAGE_LIBRARIES + LOOP_AND_LOGS + ("pydantic",)),
+        (["check-config", "configs/sim.toml"], 0, IMAGE_LIBRARIES + LOOP_AND_LOGS),
         # no daemon there
-        (["status", "--state-file", "/nonexistent/state.json"], 1, IMAGE_LIBRARIES + LOOP_AND_LOGS),
+        (
+            ["status", "--state-file", "/nonexistent/state.json"],
+            1,
+            IMAGE_LIBRARIES + LOOP_AND_LOGS + ("pydantic",),
+        ),
     ],
 )
 def test_commands_that_read_no_images_import_no_opencv_nor_numpy(
     argv: list[str], exit_code: int, unwanted: tuple[str, ...]
 ) -> None:
     """What an operator types to see a daemon or a config starts fast (issue 20): none of the
-    image libraries, not even numpy, is imported; ``version`` and ``status`` log nothing and
-    run no event loop, so neither structlog (nor the rich it brings) nor asyncio loads."""
+    image libraries, not even numpy, is imported; they log nothing and run no event loop, so
+    neither structlog (nor the rich it brings) nor asyncio loads; ``version`` and ``status``
+    read no config, so pydantic does not load (typer 0.29 would load it for any option)."""
     code = (
         "import sys\n"
         "from assistd.cli import main\n"
@@ -226,3 +231,26 @@ def test_commands_that_read_no_images_import_no_opencv_nor_numpy(
         [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
     )
     assert "HEAVY []" in out.stdout, out.stdout + out.stderr
+
+
+LAZY_LOGS = """
+import sys
+from assistd.logs import configure_logging, get_logger, register_secret
+log = get_logger("assistd.test", stage="probe")  # at import time, as the modules do
+configure_logging("info", "json")
+assert "structlog" not in sys.modules  # nothing logged yet: not loaded
+register_secret("sk-lazy-secret")
+log.debug("hidden")
+log.info("hello", key="sk-lazy-secret", event_id="ev0001")
+"""
+
+
+def test_a_logger_made_before_structlog_loads_logs_as_configured() -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", LAZY_LOGS], cwd=REPO, capture_output=True, text=True, check=True
+    )
+    lines = [json.loads(line) for line in out.stderr.splitlines()]
+    assert len(lines) == 1, out.stderr  # debug filtered out at the configured level
+    assert lines[0]["event"] == "hello" and lines[0]["level"] == "info"
+    assert lines[0]["key"] == "***" and lines[0]["event_id"] == "ev0001"
+    assert lines[0]["stage"] == "probe" and "timestamp" in lines[0]

@@ -52,13 +52,8 @@ class LogLevel(str, enum.Enum):
     error = "error"
 
 
-_LOGLESS = {"version", "status"}
-"""Commands that log nothing: structlog (and the rich it imports) would double their start."""
-
-
 @app.callback()
 def _main(
-    ctx: typer.Context,
     verbose: Annotated[
         bool, typer.Option("--verbose", "-v", help="Log debug messages (as --log-level debug).")
     ] = False,
@@ -72,8 +67,7 @@ def _main(
     _log_override.clear()
     if log_level is not None or verbose:
         _log_override.append(log_level.value if log_level is not None else "debug")
-    if ctx.invoked_subcommand not in _LOGLESS:
-        _setup_logging()
+    _setup_logging()  # structlog itself loads at the first log line (assistd/logs.py)
 
 
 # The order here is the order of `assistd --help` (commands first, then the groups).

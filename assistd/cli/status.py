@@ -11,7 +11,7 @@ from typing import Annotated
 import typer
 
 from assistd import __version__
-from assistd.cli.common import _check_key, _fail, _load, _setup_logging
+from assistd.cli.common import _check_key, _fail, _load
 from assistd.errors import AssistdError
 
 
@@ -61,8 +61,6 @@ def status(
     there is no state to read."""
     from assistd.state import StateError, describe, health, read_state, state_file_candidates
 
-    if config is not None:
-        _setup_logging()  # reading a config may warn
     path = state_file or (_load(config).supervisor.resolved_state_file() if config else None)
     if path is None:
         candidates = state_file_candidates()
