@@ -12,7 +12,9 @@ proposes the same move anyway; both end in a wait coded ``undone``.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -373,6 +375,33 @@ def test_recall_places_the_assist_in_the_base_frame_and_sees_it_undone(
         json.loads(line)["kind"] for line in (tmp_path / "memory.jsonl").read_text().splitlines()
     ]
     assert kinds == ["decision", "undone", "decision"]
+
+
+def test_the_recall_keeps_an_events_masks_only_until_its_decision_is_recorded(
+    tmp_path: Path, calibration: Calibration
+) -> None:
+    """Each event's map holds every object's full-size mask (~3 MB): a soak of the daemon grew
+    by tens of MB while the recall kept 16 of them after their decisions."""
+    recall = AssistRecall(AssistMemory.for_session(Config().memory, tmp_path), calibration)
+    world = get_scenario("demo").final_world()
+    nothing = WaitAction(type="wait", code="no_valid_completion", reason="no valid completion")
+    wait = Plan(reasoning="", goal="", actions=[nothing])
+
+    def event_masks(event_id: str, *, decide: bool) -> list[weakref.ref[Any]]:
+        request = snapshot_for(event_id, object_map_of(world, calibration))
+        recall.history(request.event.snapshot, request.event.object_map)
+        masks = [weakref.ref(o.mask) for o in request.event.object_map.objects.values()]
+        if decide:
+            recall.decided(decision_for(event_id, wait, DecisionStatus.WAITED))  # no loop: now
+        return masks
+
+    decided = event_masks("ev0001", decide=True)
+    undecided = [event_masks(f"ev{n:04d}", decide=False) for n in range(2, 12)]
+    gc.collect()
+    assert decided and all(ref() is None for ref in decided)
+    alive = [any(ref() is not None for ref in masks) for masks in undecided]
+    assert alive == [False] * 6 + [True] * 4  # the newest few, whose decisions may yet come
+    assert [r["event_id"] for r in recall.memory.records] == ["ev0001"]
 
 
 def test_the_scripted_person_carries_the_robots_block_back(calibration: Calibration) -> None:

@@ -52,8 +52,10 @@ log = get_logger("assistd.memory")
 Ground = Callable[[Plan, ObjectMap, Intrinsics], GroundedPlan]
 """The robot phase's grounding (:meth:`~assistd.execution.grounding.Grounder.ground`)."""
 
-_MAPS_KEPT = 16
-"""Event object maps kept for recording their decisions (a decision follows its event)."""
+_MAPS_KEPT = 4
+"""Event object maps kept until their decisions are recorded: each holds every object's
+full-size mask (~3 MB), a decision follows its own event, and one that never comes (a stop
+mid-decision) must not keep its map for good."""
 
 
 def _symbol(obj: ObjectInstance | None) -> str | None:
@@ -164,7 +166,7 @@ class AssistRecall:
 
     def _record(self, decision: Decision) -> DecisionRecord:
         with self._queue_lock:
-            cached = self._maps.get(decision.event_id)
+            cached = self._maps.pop(decision.event_id, None)
         status = decision.status.value
         placed: tuple[Placement, ...] = ()
         if cached is not None and status in ("executed", "failed", "dry_run"):
