@@ -26,20 +26,30 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-async def test_the_three_runs_see_every_frame_and_ours_is_the_difference(
+async def test_each_run_sees_every_frame_and_ours_is_the_difference_at_one_pace(
     recording: Path,
 ) -> None:
-    result = await bench_frames(recording)
-    sdk, fast, paced = (result[k] for k in ("sdk_alone", "daemon_max_speed", "daemon_real_time"))
-    assert sdk["frames"] == fast["frames"] == paced["frames"] == 45
-    for run in (fast, paced):
-        assert run["exit_code"] == 0 and run["dropped"] == 0
-        assert run["ours_ms_per_frame"] == pytest.approx(
-            run["cpu_ms_per_frame"] - sdk["cpu_ms_per_frame"], abs=0.002
-        )
-        assert run["monitor_cpu_ms"]["mean"] > 0
-    # Real time is paced at the recorded 30 FPS; max speed is not held back.
-    assert paced["wall_s"] >= 45 / 30 * 0.9
+    result = await bench_frames(recording, runs=2)
+    for key in ("max_speed", "real_time"):
+        pace = result[key]
+        assert len(pace["runs"]) == 2
+        for pair in pace["runs"]:
+            sdk, run = pair["sdk_alone"], pair["daemon"]
+            assert sdk["frames"] == run["frames"] == 45
+            assert run["exit_code"] == 0 and run["dropped"] == 0
+            assert run["ours_ms_per_frame"] == pytest.approx(
+                run["cpu_ms_per_frame"] - sdk["cpu_ms_per_frame"], abs=0.002
+            )
+            assert run["monitor_cpu_ms"]["mean"] > 0
+            # Frames come from the source's pool: a few buffers, not one per frame.
+            assert 1 <= sdk["buffers_allocated"] <= 3
+            assert 1 <= run["buffers_allocated"] < 45
+        ours = sorted(p["daemon"]["ours_ms_per_frame"] for p in pace["runs"])
+        assert pace["ours_ms_per_frame"] == pytest.approx(sum(ours) / 2, abs=0.002)
+    # Real time is paced at the recorded 30 FPS, the SDK alone as the daemon.
+    for pair in result["real_time"]["runs"]:
+        assert pair["sdk_alone"]["wall_s"] >= 45 / 30 * 0.9
+        assert pair["daemon"]["wall_s"] >= 45 / 30 * 0.9
     assert result["recording"] == str(recording)
     text = format_frames(result)
     assert "SDK alone" in text and "ours" in text and "target ≤ 2.0 ms" in text

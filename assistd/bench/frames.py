@@ -1,17 +1,19 @@
 """``assistd bench frames``: the daemon's CPU per frame on a recording, beside the SDK's own.
 
 The recording (a RealSense ``.bag``/``.db3``; by default the simulator's demo exported to a
-``.db3``) is played three ways in this process, one after the other, each measured on the
-process's own CPU clock (user + sys, every thread, the SDK's included):
+``.db3``) is played four ways in this process, one after the other, each measured on the
+process's own CPU clock (user + sys, every thread, the SDK's included), at two paces — max
+speed, and the recorded rate as a camera delivers:
 
 1. **the SDK alone**: the recording source reads every frame (playback, and the copy of colour
-   and depth out of the SDK's buffers) and nothing else;
-2. **the daemon at max speed**: the pipeline of ``assistd replay REC --speed max --planner
-   none`` — capture, monitor, state;
-3. **the daemon at real time**: the same, paced at the recorded rate, as a camera delivers.
+   and depth out of the SDK's buffers into the frame pool) and nothing else;
+2. **the daemon**: the pipeline of ``assistd replay REC --speed S --planner none`` — capture,
+   monitor, state.
 
-Ours per frame is (2) or (3) minus (1), over the frames. The monitor's share is timed on its
-worker thread's own CPU clock, frame by frame. What the figures mean: docs/benchmarks.md.
+Ours per frame is (2) minus (1) at the same pace. The four runs are repeated ``runs`` times,
+interleaved, and the median difference is the figure (the machine's speed drifts between
+runs). The monitor's share is timed on its worker thread's own CPU clock, frame by frame. What
+the figures mean: docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -58,9 +60,9 @@ class TimedFeed(TriggerProbe):
             self.cpu_s.append(time.thread_time() - start)
 
 
-async def sdk_alone(recording: Path) -> dict[str, Any]:
+async def sdk_alone(recording: Path, *, real_time: bool) -> dict[str, Any]:
     """Every frame read through the recording source, nothing done with it."""
-    source = RealSenseSource(RecordingCamera(path=recording, real_time=False))
+    source = RealSenseSource(RecordingCamera(path=recording, real_time=real_time))
     cpu, wall = process_cpu_s(), time.monotonic()
     frames = 0
     await source.start()
@@ -73,7 +75,14 @@ async def sdk_alone(recording: Path) -> dict[str, Any]:
             frames += 1
     finally:
         await source.stop()
-    return _figures(frames, process_cpu_s() - cpu, time.monotonic() - wall)
+    figures = _figures(frames, process_cpu_s() - cpu, time.monotonic() - wall)
+    figures["buffers_allocated"] = _allocated(source)
+    return figures
+
+
+def _allocated(source: RealSenseSource) -> int:
+    """Colour buffers the frame pool made: the most frames held at once, plus one."""
+    return sum(s.allocated for k, s in source.frame_pool.stats().items() if k.endswith("uint8"))
 
 
 async def daemon(config: Config, recording: Path, *, real_time: bool) -> dict[str, Any]:
@@ -87,7 +96,9 @@ async def daemon(config: Config, recording: Path, *, real_time: bool) -> dict[st
     code = await pipeline.run()
     figures = _figures(pipeline.stats.frames, process_cpu_s() - cpu, time.monotonic() - wall)
     monitor = np.asarray(feed.cpu_s) * 1000.0
+    source = pipeline.source
     figures.update(
+        buffers_allocated=_allocated(source) if isinstance(source, RealSenseSource) else None,
         exit_code=code,
         events=len(pipeline.event_records),
         dropped=pipeline.frames.stats.dropped,
@@ -114,11 +125,14 @@ async def bench_frames(
     *,
     config: Config | None = None,
     seconds: float = 20.0,
+    runs: int = 3,
     out: Path | None = None,
 ) -> dict[str, Any]:
-    """The three runs on ``recording`` (default: ``seconds`` of the demo scenario, exported)."""
+    """The four runs on ``recording`` (default: ``seconds`` of the demo scenario, exported),
+    ``runs`` times over."""
     load = load_1min()
     config = config or Config()
+    paces: dict[str, list[dict[str, Any]]] = {"max_speed": [], "real_time": []}
     with work_dir(out) as work:
         source = "recording"
         if recording is None:
@@ -126,17 +140,35 @@ async def bench_frames(
 
             recording, source = work / "demo.db3", f"the simulator's demo, {seconds:g} s"
             await asyncio.to_thread(export_scenario, "demo", recording, seconds=seconds)
-        sdk = await sdk_alone(recording)
-        fast = await daemon(config, recording, real_time=False)
-        paced = await daemon(config, recording, real_time=True)
-    for run in (fast, paced):
-        if sdk["cpu_ms_per_frame"] is not None and run["cpu_ms_per_frame"] is not None:
-            run["ours_ms_per_frame"] = round(run["cpu_ms_per_frame"] - sdk["cpu_ms_per_frame"], 3)
+        for _ in range(runs):
+            for pace, real_time in (("max_speed", False), ("real_time", True)):
+                sdk = await sdk_alone(recording, real_time=real_time)
+                run = await daemon(config, recording, real_time=real_time)
+                if sdk["cpu_ms_per_frame"] is not None and run["cpu_ms_per_frame"] is not None:
+                    run["ours_ms_per_frame"] = round(
+                        run["cpu_ms_per_frame"] - sdk["cpu_ms_per_frame"], 3
+                    )
+                paces[pace].append({"sdk_alone": sdk, "daemon": run})
     return {
         "recording": str(recording) if source == "recording" else source,
-        "sdk_alone": sdk,
-        "daemon_max_speed": fast,
-        "daemon_real_time": paced,
+        **{pace: _summary(pairs) for pace, pairs in paces.items()},
         "target_ours_ms_per_frame": TARGET_OURS_MS,
         "machine": machine(load),
+    }
+
+
+def _summary(pairs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The runs at one pace, and the medians over them."""
+    ours = [p["daemon"]["ours_ms_per_frame"] for p in pairs if "ours_ms_per_frame" in p["daemon"]]
+
+    def median(values: list[float | None]) -> float | None:
+        known = [v for v in values if v is not None]
+        return round(float(np.median(known)), 3) if known else None
+
+    return {
+        "runs": pairs,
+        "sdk_ms_per_frame": median([p["sdk_alone"]["cpu_ms_per_frame"] for p in pairs]),
+        "daemon_ms_per_frame": median([p["daemon"]["cpu_ms_per_frame"] for p in pairs]),
+        "ours_ms_per_frame": median(ours),
+        "monitor_ms_mean": median([p["daemon"]["monitor_cpu_ms"]["mean"] for p in pairs]),
     }

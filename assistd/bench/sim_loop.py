@@ -28,9 +28,10 @@ TARGETS = {
     "local_overhead_ms": 100.0,
     "loop_lag_p99_ms": 20.0,
     "planner_calls_per_decision_proposed": 1,
-    "rss_growth_mb_per_30_sim_min": 20.0,
+    "rss_growth_mb_per_30_sim_min": 10.0,
 }
-"""Issue 8's targets; the benchmarks report against them, they do not enforce them."""
+"""Issue 8's targets, memory growth tightened by issue 20 (from 20 MB); the benchmarks report
+against them, they do not enforce them."""
 
 
 def sim_loop_config(

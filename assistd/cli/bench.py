@@ -170,7 +170,7 @@ def format_soak(r: dict[str, Any]) -> str:
         f"{rss.get('warm_mb')} MB warm ({rss.get('warm_at_sim_min')} sim min), "
         f"{rss.get('end_mb')} MB at the end, max {rss.get('max_mb')} MB: growth "
         f"{rss.get('growth_mb')} MB since warm, trend {rss.get('trend_mb_per_30_sim_min')} MB "
-        f"per 30 sim min (target ≤ 20 MB)\n"
+        f"per 30 sim min (target ≤ {r['targets']['rss_growth_mb_per_30_sim_min']:g} MB)\n"
         f"event-loop lag: p50 {lag['p50_ms']} ms, p99 {lag['p99_ms']} ms, max {lag['max_ms']} ms\n"
         f"tasks alive: {r['tasks_alive_before']} before, {r['tasks_alive_after']} after; "
         f"threads: {r['threads_before'] or 'none'} before, {r['threads_after'] or 'none'} after"
@@ -323,8 +323,12 @@ def bench_frames_cmd(
     seconds: Annotated[
         float, typer.Option(help="Seconds of the demo to export when no recording is given.")
     ] = 20.0,
+    runs: Annotated[
+        int,
+        typer.Option(help="Repeats of the four runs, interleaved (the median is shown).", min=1),
+    ] = 3,
 ) -> None:
-    """CPU per frame: the SDK's playback alone, and the daemon's at max speed and real time."""
+    """CPU per frame: the SDK's playback alone and the daemon's, at max speed and real time."""
     from assistd.bench.frames import bench_frames
     from assistd.cli.common import _load
     from assistd.errors import RecordingError
@@ -332,24 +336,25 @@ def bench_frames_cmd(
     if recording is not None and not recording.is_file():
         _fail(RecordingError(f"{recording}: no such recording"))
     cfg = _load(config) if config is not None else None
-    _run_and_show(bench_frames(recording, config=cfg, seconds=seconds), json_out, format_frames)
+    _run_and_show(
+        bench_frames(recording, config=cfg, seconds=seconds, runs=runs), json_out, format_frames
+    )
 
 
 def format_frames(r: dict[str, Any]) -> str:
     """`bench frames`: the SDK's CPU per frame, the daemon's, and ours (the difference)."""
-    sdk, lines = r["sdk_alone"], [f"recording: {r['recording']}"]
-    lines.append(
-        f"SDK alone (playback and copy out): {sdk['cpu_ms_per_frame']} ms CPU per frame over "
-        f"{sdk['frames']} frames ({sdk['fps']} frames/s)"
-    )
-    for key, name in (("daemon_max_speed", "max speed"), ("daemon_real_time", "real time")):
-        run = r[key]
+    lines = [f"recording: {r['recording']}"]
+    for key, name in (("max_speed", "max speed"), ("real_time", "real time")):
+        pace = r[key]
+        last = pace["runs"][-1]["daemon"]
         lines.append(
-            f"daemon at {name}: {run['cpu_ms_per_frame']} ms CPU per frame "
-            f"({run['frames']} frames at {run['fps']} frames/s, {run['events']} events), ours "
-            f"{run.get('ours_ms_per_frame')} ms (target ≤ {r['target_ours_ms_per_frame']} ms); "
-            f"monitor {run['monitor_cpu_ms']['mean']} ms mean, {run['monitor_cpu_ms']['p95']} "
-            "p95"
+            f"{name}, median of {len(pace['runs'])}: SDK alone {pace['sdk_ms_per_frame']} ms, "
+            f"daemon {pace['daemon_ms_per_frame']} ms CPU per frame, ours "
+            f"{pace['ours_ms_per_frame']} ms (target ≤ {r['target_ours_ms_per_frame']} ms; "
+            f"each run {', '.join(str(p['daemon'].get('ours_ms_per_frame')) for p in pace['runs'])}"
+            f"); monitor {pace['monitor_ms_mean']} ms; {last['frames']} frames at "
+            f"{last['fps']} frames/s, {last['events']} events, {last['buffers_allocated']} "
+            "frame buffers"
         )
     return "\n".join(lines)
 
