@@ -12,10 +12,16 @@ the heaps free, in pieces, and still resident; ``malloc_trim`` gave little back)
 Two settings, made before any thread starts, stop it:
 
 * ``M_MMAP_THRESHOLD`` fixed at 256 KiB: every block that large is mapped when allocated
-  and unmapped when freed, so frames and masks never fragment a heap. A frame costs a few
-  hundred page faults, well under 1 % of a core at 30 FPS.
+  and unmapped when freed, so no large block fragments a heap. Each costs a page fault per
+  4 KiB as it is first touched (a 1.5 MB frame ~7 ms of CPU here, issue 20), which is why
+  frames are not allocated per frame but pooled.
 * ``M_ARENA_MAX`` 2: the daemon's threads mostly take turns on the GIL, so more arenas buy
   no speed, only more heaps to fragment.
+
+The frames themselves come from a pool (:mod:`assistd.frame_pool`), mapped once. What the
+settings still keep off the heaps are the other large blocks — every object's full-size mask
+at each event, depth in metres, the encoders' buffers, and the SDK's own. Without them, frames
+pooled, a 30-minute soak still rose by 36 MB and stood at ~290 MB (docs/benchmarks.md).
 
 Processes that repeat the same frame-sized allocations and are not a long-lived daemon's (an
 ``assistd eval`` worker, the simulator's render process) pass :data:`FRAMES_ON_HEAP` instead:
