@@ -89,16 +89,18 @@ async def test_pacing_follows_the_simulated_clock(speed: float) -> None:
     source = SimSource(SimCamera(scenario="demo", fps=30, speed=speed), scene=scene)
     await source.start()
     try:
-        await source.read()
+        # The schedule is anchored as the first frame is asked for: the clock starts before it
+        # (after it, the first frame's render time would count as running ahead).
         t0 = time.monotonic()
+        first = await source.read()
         frames = await _read(source, 15)
         wall = time.monotonic() - t0
     finally:
         await source.stop()
-    simulated = frames[-1].timestamp - frames[0].timestamp + 1 / 30
+    simulated = frames[-1].timestamp - first.timestamp
     assert simulated == pytest.approx(0.5)
     # Never ahead of the simulated clock; behind it only by scheduling delays.
-    assert wall >= simulated / speed - 1 / 30, f"{wall:.3f} s at speed {speed}: ran ahead"
+    assert wall >= simulated / speed, f"{wall:.3f} s at speed {speed}: ran ahead"
     assert wall < simulated / speed + 0.25, f"{wall:.3f} s at speed {speed}: not paced"
 
 
