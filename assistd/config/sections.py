@@ -275,7 +275,40 @@ class PlannerConfig(Section):
 # --- arm, calibration, safety -------------------------------------------------------------
 
 
-class ArmConfig(Section):
+class MotionSettings(Section):
+    """The motion primitives' heights (mm above the table), speeds (pymycobot 1–100) and the
+    gripper's yaw: read from ``[arm]``, planned with by :mod:`assistd.execution.motion_plan`.
+
+    Defaults suit the paper's 30 mm number blocks and the 280's adaptive gripper: the tool
+    point closes 15 mm above the table (half-way up a block) and releases 2 mm higher, so a
+    carried block is let go just above the table instead of being pressed into it."""
+
+    approach_height_mm: float = Field(default=80.0, gt=0)
+    """Travel height above a target: clears 30 mm blocks with a carried block below the jaws."""
+    grasp_height_mm: float = Field(default=15.0, gt=0)
+    lift_height_mm: float = Field(default=80.0, gt=0)
+    place_height_mm: float = Field(default=17.0, gt=0)
+    descend_speed: int = Field(default=20, ge=1, le=100)
+    """Straight-line moves down to and up from the table (also with a block held)."""
+    gripper_speed: int = Field(default=50, ge=1, le=100)
+    gripper_yaw_deg: float = 0.0
+    """rz of the downward gripper, near which grounding chooses a grasp axis. 0 closes the jaws
+    along base x, across the expression row (which reads along base −y in the nominal
+    calibration), so fingers never reach into the gaps between neighbouring blocks. Assumes
+    the jaws close along the flange x axis."""
+
+    @model_validator(mode="after")
+    def _heights(self) -> MotionSettings:
+        low = max(self.grasp_height_mm, self.place_height_mm)
+        if min(self.approach_height_mm, self.lift_height_mm) < low:
+            raise ValueError(
+                "approach_height_mm and lift_height_mm must be at least grasp_height_mm and "
+                f"place_height_mm ({low} mm)"
+            )
+        return self
+
+
+class ArmConfig(MotionSettings):
     kind: Literal["none", "sim", "mycobot"] = "none"
     port: str = "/dev/ttyTHS1"
     baud: int = Field(default=1_000_000, gt=0)
@@ -283,15 +316,6 @@ class ArmConfig(Section):
     """Travel speed: joint moves between targets and to the observation pose."""
     reply_timeout_s: PositiveSeconds = 0.5
     motion_timeout_s: PositiveSeconds = 15.0
-    # Motion primitives (assistd.execution.motion_plan): heights in mm above the table.
-    approach_height_mm: float = Field(default=80.0, gt=0)
-    grasp_height_mm: float = Field(default=15.0, gt=0)
-    lift_height_mm: float = Field(default=80.0, gt=0)
-    place_height_mm: float = Field(default=17.0, gt=0)
-    descend_speed: int = Field(default=20, ge=1, le=100)
-    gripper_speed: int = Field(default=50, ge=1, le=100)
-    gripper_yaw_deg: float = 0.0
-    """Preferred gripper yaw; a grasp axis is chosen near it (assistd.execution.grounding)."""
     gripper_max_width_mm: float = Field(default=60.0, gt=0)
     """Jaw opening at gripper value 100 (value is taken as proportional to the opening)."""
     # Grounding (assistd.execution.grounding).
@@ -318,16 +342,6 @@ class ArmConfig(Section):
     """Re-grounded attempts after a failed verification, before recovery."""
     observe_settle_s: float = Field(default=0.3, ge=0, le=10)
     """Wait after the arm is back at the observation pose before the verifying frame."""
-
-    @model_validator(mode="after")
-    def _heights(self) -> ArmConfig:
-        low = max(self.grasp_height_mm, self.place_height_mm)
-        if min(self.approach_height_mm, self.lift_height_mm) < low:
-            raise ValueError(
-                "approach_height_mm and lift_height_mm must be at least grasp_height_mm and "
-                f"place_height_mm ({low} mm)"
-            )
-        return self
 
 
 class CalibrationConfig(Section):

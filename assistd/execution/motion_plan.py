@@ -23,62 +23,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field
 
 from assistd.arms.base import Pose
-from assistd.config import ArmConfig
+from assistd.config import ArmConfig, MotionSettings
 
 
-class MotionConfig(BaseModel):
-    """Heights (mm above the table), speeds (pymycobot 1–100) and the gripper's yaw.
+class MotionConfig(MotionSettings):
+    """The ``[arm]`` motion settings, with the travel speed and how often the executor asks
+    ``is_clear()``."""
 
-    Defaults suit the paper's 30 mm number blocks and the 280's adaptive gripper: the tool
-    point closes 15 mm above the table (half-way up a block) and releases 2 mm higher, so a
-    carried block is let go just above the table instead of being pressed into it."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
-
-    approach_height_mm: float = Field(default=80.0, gt=0)
-    """Travel height above a target: clears 30 mm blocks with a carried block below the jaws."""
-    grasp_height_mm: float = Field(default=15.0, gt=0)
-    lift_height_mm: float = Field(default=80.0, gt=0)
-    place_height_mm: float = Field(default=17.0, gt=0)
     travel_speed: int = Field(default=40, ge=1, le=100)
     """Joint moves between targets and to the observation pose."""
-    descend_speed: int = Field(default=20, ge=1, le=100)
-    """Straight-line moves down to and up from the table (also with a block held)."""
-    gripper_speed: int = Field(default=50, ge=1, le=100)
-    gripper_yaw_deg: float = 0.0
-    """rz of the downward gripper. 0 closes the jaws along base x, across the expression row
-    (which reads along base −y in the nominal calibration), so fingers never reach into the
-    gaps between neighbouring blocks. Assumes the jaws close along the flange x axis."""
     clear_poll_s: float = Field(default=0.1, gt=0)
     """How often ``is_clear()`` is asked while a step runs and while waiting for people."""
 
     @classmethod
     def from_config(cls, arm: ArmConfig, **overrides: Any) -> MotionConfig:
         """The ``[arm]`` section's heights and speeds (``arm.speed`` is the travel speed)."""
-        values: dict[str, Any] = {
-            "approach_height_mm": arm.approach_height_mm,
-            "grasp_height_mm": arm.grasp_height_mm,
-            "lift_height_mm": arm.lift_height_mm,
-            "place_height_mm": arm.place_height_mm,
-            "travel_speed": arm.speed,
-            "descend_speed": arm.descend_speed,
-            "gripper_speed": arm.gripper_speed,
-            "gripper_yaw_deg": arm.gripper_yaw_deg,
-        }
-        return cls(**(values | overrides))
-
-    @model_validator(mode="after")
-    def _heights(self) -> MotionConfig:
-        low = max(self.grasp_height_mm, self.place_height_mm)
-        if self.approach_height_mm < low or self.lift_height_mm < low:
-            raise ValueError(
-                "approach_height_mm and lift_height_mm must be at least the grasp and place "
-                f"heights ({low} mm)"
-            )
-        return self
+        values = arm.model_dump(include=set(MotionSettings.model_fields))
+        return cls(**(values | {"travel_speed": arm.speed} | overrides))
 
 
 StepKind = Literal["move", "open", "close", "home"]
