@@ -122,12 +122,10 @@ class _Planner:
 
         self.world.move_block(step.block_id, placed)
         truth = ActionTruth(
-            index=self.index,
+            index=self._next_index(),
             kind="move",
             start_t=t,
             end_t=end_t,
-            visible_from_t=None,
-            visible_until_t=None,
             block_id=step.block_id,
             symbol=block.symbol,
             grasp_t=grasp_t,
@@ -138,7 +136,6 @@ class _Planner:
             placed=placed,
             world_changed=True,
         )
-        self.index += 1
         return Gesture(truth, keys, width=block.size)
 
     def hover(self, step: Hover, t: float) -> Gesture:
@@ -156,16 +153,14 @@ class _Planner:
         t4 = t3 + self.duration(p2, self.rest, st.reach_speed_m_s)
         keys.append(Keyframe(t4, vec3(self.rest), 0.3, 0.0, "retreat"))
         truth = ActionTruth(
-            index=self.index,
-            kind="hover",
-            start_t=t,
-            end_t=t4,
-            visible_from_t=None,
-            visible_until_t=None,
-            hold=(t1, t2),
+            index=self._next_index(), kind="hover", start_t=t, end_t=t4, hold=(t1, t2)
         )
-        self.index += 1
         return Gesture(truth, keys)
+
+    def _next_index(self) -> int:
+        """The next gesture's number, in script order."""
+        self.index += 1
+        return self.index - 1
 
 
 def _visible_span(

@@ -53,8 +53,8 @@ class ActionTruth:
     end_t: float
     """The hand is back at rest (out of view), or over the placed block when the next
     gesture is chained to this one."""
-    visible_from_t: float | None
-    visible_until_t: float | None
+    visible_from_t: float | None = None
+    visible_until_t: float | None = None
     block_id: int | None = None
     symbol: str | None = None
     grasp_t: float | None = None
