@@ -1,5 +1,10 @@
 """Shared fixtures. Every coroutine test fails if it leaves asyncio tasks running, and the
-session fails if a test leaves a new file or folder in the checkout."""
+session fails if a test leaves a new file or folder in the checkout.
+
+The simulator's fixtures (``cal``, ``parser``, ``sim40``, ``shared_rig``) are module-scoped, as
+each module had them: a module gets its own, built the first time one of its tests asks. They
+import what they build when they build it, so that a test that needs none loads none of it.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +12,15 @@ import asyncio
 import subprocess
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from assistd.bench.execution import SimRig
+    from assistd.geometry.calibration import Calibration
+    from assistd.perception.parser import Parser
+    from assistd.sim.scenario import Scenario
 
 
 @pytest.fixture
@@ -87,3 +99,42 @@ def _no_key_from_the_developers_shell(monkeypatch: pytest.MonkeyPatch) -> None:
     """The model key comes from the environment first: a test sets it where it wants one."""
     for name in ("ASSISTD_VLM_API_KEY", "CREDENTIALS_DIRECTORY"):
         monkeypatch.delenv(name, raising=False)
+
+
+# --- the simulator's fixtures ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cal() -> Calibration:
+    """The calibration shipped in ``calibration/`` (what the simulator renders with)."""
+    from assistd.geometry.calibration import load_default
+
+    return load_default()
+
+
+@pytest.fixture(scope="module")
+def parser(cal: Calibration) -> Parser:
+    """The default parser (depth backend) on :func:`cal`."""
+    from assistd.config import Config
+    from assistd.perception.parser import Parser
+
+    return Parser.from_config(Config(), cal)
+
+
+@pytest.fixture(scope="module")
+def sim40(cal: Calibration) -> list[Scenario]:
+    """The 40 scenarios of the ``sim40`` suite."""
+    from assistd.sim.scenarios import suite
+
+    return suite("sim40", cal)
+
+
+@pytest.fixture(scope="module")
+def shared_rig() -> Iterator[SimRig]:
+    """One connected sim arm and world for the module (pymycobot's constructor is slow); a
+    test's own fixture resets it."""
+    from assistd.bench.execution import SimRig
+
+    rig = asyncio.run(SimRig.open(rate=50.0))
+    yield rig
+    asyncio.run(rig.close())

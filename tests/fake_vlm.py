@@ -20,7 +20,9 @@ from typing import Any
 
 import cv2
 import numpy as np
+from pydantic import SecretStr
 
+from assistd.config import PlannerConfig
 from assistd.planning.base import (
     CLIP_PREFIX,
     POST_MARKED,
@@ -29,7 +31,9 @@ from assistd.planning.base import (
     PayloadObject,
     PlannerPayload,
     PlanRequest,
+    PlanResult,
 )
+from assistd.planning.vlm_planner import VlmPlanner
 from assistd.types import (
     Event,
     EventSnapshot,
@@ -253,6 +257,10 @@ class FakeVLM:
         )
         return path
 
+    def planner_config(self, **values: Any) -> PlannerConfig:
+        """The openai planner on this server (``values``: its other settings)."""
+        return PlannerConfig(**({"kind": "openai", "base_url": self.base_url} | values))
+
     def next_reply(self, body: Any = None) -> Reply:
         with self._lock:
             if self.replies:
@@ -367,3 +375,22 @@ def make_request(
         clip=tuple(frame(20 + 5 * i) for i in range(clip)),
     )
     return PlanRequest(Event(snapshot, object_map), mode, PlannerPayload(tuple(images), objects))
+
+
+# --- planning -----------------------------------------------------------------------------
+
+
+async def plan_once(
+    config: PlannerConfig,
+    request: PlanRequest | None = None,
+    key: str | None = API_KEY,
+    **planner_options: Any,
+) -> PlanResult:
+    """One decision of a fresh :class:`VlmPlanner` on ``config`` (``key``: the model key, None
+    for none; ``planner_options``: its keyword arguments), closed afterwards whatever happens.
+    ``request`` defaults to :func:`make_request`'s."""
+    planner = VlmPlanner(config, SecretStr(key) if key is not None else None, **planner_options)
+    try:
+        return await planner.plan(request if request is not None else make_request())
+    finally:
+        await planner.aclose()

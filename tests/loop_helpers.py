@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
@@ -19,6 +22,7 @@ from typing import Any
 
 from typer.testing import CliRunner
 
+from assistd.arms.sim import SimArm
 from assistd.cli import app
 from assistd.config import Config, load_config
 from assistd.loop.pipeline import Pipeline, build_pipeline
@@ -175,6 +179,35 @@ def read_state_until(
         time.sleep(0.05)
 
 
+def daemon_argv(config: Path, session_dir: Path, *options: str) -> list[str]:
+    """The command line of a real daemon: ``python -m assistd run`` on ``config``, recording
+    into ``session_dir``, with ``options`` after."""
+    return [
+        *(sys.executable, "-m", "assistd", "run"),
+        *("--config", str(config), "--session-dir", str(session_dir)),
+        *options,
+    ]
+
+
+def sigterm_when_ready(
+    proc: subprocess.Popen[str], ready: Callable[[], object], settle_s: float = 1.0
+) -> tuple[str, str, float]:
+    """Once ``ready()`` returns and ``settle_s`` more have passed, SIGTERM ``proc`` and let it
+    exit (10 s at most). Returns its stdout, its stderr and the seconds from the signal to its
+    exit; a process still running when anything failed on the way is killed."""
+    try:
+        ready()
+        time.sleep(settle_s)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=10)
+        return stdout, stderr, time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
 def check_session(root: Path, status: str = "completed") -> list[Decision]:
     """The session reads back: manifest ``status``, exactly one decision per recorded event
     in event order, and ``assistd report`` renders it. Returns the decisions."""
@@ -196,6 +229,36 @@ def check_session(root: Path, status: str = "completed") -> list[Decision]:
 
 
 MOTION_COMMANDS = {Cmd.SEND_ANGLES, Cmd.SEND_COORDS}
+
+
+def sim_arm(pipeline: Pipeline) -> SimArm:
+    """The pipeline's arm, which a simulator config makes a :class:`SimArm` (to fault it)."""
+    arm = pipeline.arm
+    assert isinstance(arm, SimArm)
+    return arm
+
+
+async def until_the_arm_moves(pipeline: Pipeline) -> SimArm:
+    """Wait for the robot phase and the simulated arm in motion (where a fault injector strikes
+    mid-motion); returns the arm."""
+    arm = sim_arm(pipeline)
+    await until(lambda: pipeline.state.phase == "executing", "the robot phase", 60)
+    await until(lambda: arm.emulator.snapshot().moving, "the arm moving")
+    return arm
+
+
+def record_stops(arm: SimArm) -> list[float]:
+    """Spy on the stop the arm sends through pymycobot: the list that each call's
+    ``time.monotonic()`` is appended to (the stop itself still goes out)."""
+    stops: list[float] = []
+    real_stop = arm._mc.stop
+
+    def spy() -> object:
+        stops.append(time.monotonic())
+        return real_stop()
+
+    arm._mc.stop = spy
+    return stops
 
 
 def assert_stopped_since(emulator: MyCobot280Emulator, mark: int) -> None:

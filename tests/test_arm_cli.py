@@ -18,7 +18,8 @@ from assistd.cli.run import _print_decision
 from assistd.geometry.calibration import load_default
 from assistd.sim.firmware import Cmd, MyCobot280Emulator
 from assistd.sim.world import Pose2D, World
-from assistd.types import Decision, DecisionStatus, Outcome
+from assistd.types import DecisionStatus, Outcome
+from tests.decision_helpers import rules_decision
 
 runner = CliRunner()
 PICK, PLACE = (200.0, -40.0), (200.0, 40.0)
@@ -55,12 +56,9 @@ def test_without_port_sim_or_robot_config_it_is_a_dry_run_that_says_so() -> None
 
 
 def test_a_dry_run_decision_line_says_dry_run(capsys: pytest.CaptureFixture[str]) -> None:
-    decision = Decision(
-        event_id="ev0002",
-        mode="proposed",
-        planner="rules",
-        planner_calls=1,
-        status=DecisionStatus.DRY_RUN,
+    decision = rules_decision(
+        "ev0002",
+        DecisionStatus.DRY_RUN,
         goal="complete 2+3=5",
         verification=Outcome(verified=False, attempts=0, detail="dry run: pick 4 at (1, 2)"),
     )

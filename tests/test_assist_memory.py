@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 from structlog.testing import capture_logs
 
-from assistd.config import Config, PlannerConfig, load_config
+from assistd.config import Config, load_config
 from assistd.config.sections import MemoryConfig
 from assistd.events.monitor import Phase
 from assistd.execution.grounding import Grounder
@@ -33,7 +33,6 @@ from assistd.planning.base import PlannerPayload, PlanRequest
 from assistd.planning.history import AssistEntry, AssistHistory
 from assistd.planning.prompts import PromptSet
 from assistd.planning.rules import RulesPlanner
-from assistd.planning.vlm_planner import VlmPlanner
 from assistd.session.assist_memory import AssistMemory, DecisionRecord, Placement, Seen
 from assistd.session.event_dir import read_event_dir, write_event_dir
 from assistd.session.reader import SessionReader
@@ -60,6 +59,7 @@ from tests.fake_vlm import (
     make_request,
     pick_place,
     plan_json,
+    plan_once,
 )
 from tests.loop_helpers import openai_planner, run_loop, until, write_loop_config
 from tests.test_planning_rules import object_map_of
@@ -229,11 +229,11 @@ def blocked_history(expression: str = "2+3=") -> AssistHistory:
 
 
 async def test_the_rules_planner_waits_instead_of_repeating_an_undone_assist(
-    calibration: Calibration,
+    cal: Calibration,
 ) -> None:
     world = get_scenario("demo").final_world()
-    objects = object_map_of(world, calibration)
-    planner = RulesPlanner(calibration)
+    objects = object_map_of(world, cal)
+    planner = RulesPlanner(cal)
     request = make_request(object_map=objects)
     acted = await planner.plan(request)
     assert acted.outcome == "act"
@@ -262,12 +262,7 @@ async def test_a_model_is_told_the_history_and_cannot_repeat_the_undone_assist(
     )
     request = PlanRequest(request.event, request.mode, payload)
     with FakeVLM([completion(plan_json(pick_place(5, 3)))]) as vlm:
-        config = PlannerConfig(kind="openai", base_url=vlm.base_url, max_retries=0)
-        planner = VlmPlanner(config, None)
-        try:
-            result = await planner.plan(request)
-        finally:
-            await planner.aclose()
+        result = await plan_once(vlm.planner_config(max_retries=0), request, key=None)
         (received,) = vlm.received
     text = json.dumps(received.body)
     assert "took the robot's '5' away again" in text and "Do not place '5'" in text
@@ -301,11 +296,6 @@ def test_the_event_folder_records_the_history_and_old_folders_read(tmp_path: Pat
 # --- the loop's recall, on the simulator's truth ------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def calibration() -> Calibration:
-    return load_default()
-
-
 def decision_for(event_id: str, plan: Plan, status: DecisionStatus) -> Decision:
     return Decision(
         event_id=event_id,
@@ -324,23 +314,21 @@ def snapshot_for(event_id: str, objects: ObjectMap) -> PlanRequest:
 
 
 def test_recall_places_the_assist_in_the_base_frame_and_sees_it_undone(
-    tmp_path: Path, calibration: Calibration
+    tmp_path: Path, cal: Calibration
 ) -> None:
     """ev0002 "2+3=" → the rules plan moves the "5" (where grounding puts it) → ev0003 it
     stands → ev0004 the person carried it back to the tray: undone, the rules planner waits."""
     config = Config()
-    grounder = Grounder.from_config(
-        config, calibration=calibration, intrinsics=calibration.resolve_intrinsics()
-    )
+    grounder = Grounder.from_config(config, calibration=cal, intrinsics=cal.resolve_intrinsics())
     recall = AssistRecall(
         AssistMemory.for_session(config.memory, tmp_path),
-        calibration,
+        cal,
         ground=lambda plan, objects, k: grounder.ground(plan, objects),
     )
     scenario = get_scenario("demo")
     world: World = scenario.final_world()
-    rules = RulesPlanner(calibration)
-    ev2 = snapshot_for("ev0002", object_map_of(world, calibration))
+    rules = RulesPlanner(cal)
+    ev2 = snapshot_for("ev0002", object_map_of(world, cal))
     assert recall.history(ev2.event.snapshot, ev2.event.object_map) == AssistHistory(
         expression="2+3="
     )
@@ -355,14 +343,14 @@ def test_recall_places_the_assist_in_the_base_frame_and_sees_it_undone(
     block = world.block(pick.target_id)
     world.move_block(block.id, Pose2D(x_mm / 1000.0, y_mm / 1000.0, block.yaw))
     assert world.read() == "2+3=5"
-    ev3 = snapshot_for("ev0003", object_map_of(world, calibration))
+    ev3 = snapshot_for("ev0003", object_map_of(world, cal))
     history = recall.history(ev3.event.snapshot, ev3.event.object_map)
     assert history is not None and history.blocked == () and history.expression == "2+3=5"
     assert "the robot placed '5' right of '=' to complete '2+3='" in history.text()
     # The person carries it back.
     (move,) = undo_moves(scenario, world)
     world.move_block(move.block_id, move.target)
-    ev4 = snapshot_for("ev0004", object_map_of(world, calibration))
+    ev4 = snapshot_for("ev0004", object_map_of(world, cal))
     history = recall.history(ev4.event.snapshot, ev4.event.object_map)
     assert history is not None and [b.symbols for b in history.blocked] == [("5",)]
     decided = rules._decide_checked(
@@ -378,17 +366,17 @@ def test_recall_places_the_assist_in_the_base_frame_and_sees_it_undone(
 
 
 def test_the_recall_keeps_an_events_masks_only_until_its_decision_is_recorded(
-    tmp_path: Path, calibration: Calibration
+    tmp_path: Path, cal: Calibration
 ) -> None:
     """Each event's map holds every object's full-size mask (~3 MB): a soak of the daemon grew
     by tens of MB while the recall kept 16 of them after their decisions."""
-    recall = AssistRecall(AssistMemory.for_session(Config().memory, tmp_path), calibration)
+    recall = AssistRecall(AssistMemory.for_session(Config().memory, tmp_path), cal)
     world = get_scenario("demo").final_world()
     nothing = WaitAction(type="wait", code="no_valid_completion", reason="no valid completion")
     wait = Plan(reasoning="", goal="", actions=[nothing])
 
     def event_masks(event_id: str, *, decide: bool) -> list[weakref.ref[Any]]:
-        request = snapshot_for(event_id, object_map_of(world, calibration))
+        request = snapshot_for(event_id, object_map_of(world, cal))
         recall.history(request.event.snapshot, request.event.object_map)
         masks = [weakref.ref(o.mask) for o in request.event.object_map.objects.values()]
         if decide:
@@ -404,10 +392,10 @@ def test_the_recall_keeps_an_events_masks_only_until_its_decision_is_recorded(
     assert [r["event_id"] for r in recall.memory.records] == ["ev0001"]
 
 
-def test_the_scripted_person_carries_the_robots_block_back(calibration: Calibration) -> None:
+def test_the_scripted_person_carries_the_robots_block_back(cal: Calibration) -> None:
     scenario = get_scenario("demo")
     style = dataclasses.replace(HumanStyle(), tail_s=6.0)
-    scene = SimScene(scenario, fps=10, scale=0.25, style=style, calibration=calibration)
+    scene = SimScene(scenario, fps=10, scale=0.25, style=style, calibration=cal)
     last_move = scene.actions()[-1]
     k = 0
     while scene.time(k) < last_move.end_t + 0.5:

@@ -19,23 +19,20 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from pydantic import SecretStr
 from typer.testing import CliRunner
 
 from assistd.cli import app
-from assistd.config import Config, PlannerConfig
+from assistd.config import Config
 from assistd.errors import SessionError
 from assistd.planning.base import PlanResult
 from assistd.planning.contract import MAX_OBJECT_ID, plan_json_schema
 from assistd.planning.validate import validate_plan
 from assistd.planning.vlm import RECORD_BODY_CHARS
-from assistd.planning.vlm_planner import VlmPlanner
 from assistd.session import layout
 from assistd.session.event_dir import read_event_dir, write_event_dir, write_plan_records
 from assistd.session.recorder import SessionRecorder
-from assistd.types import Decision, DecisionStatus, WaitAction
+from tests.decision_helpers import waited_decision
 from tests.fake_vlm import (
-    API_KEY,
     GOOD_PLAN,
     FakeVLM,
     Reply,
@@ -44,6 +41,7 @@ from tests.fake_vlm import (
     number_scene,
     pick_place,
     plan_json,
+    plan_once,
 )
 
 runner = CliRunner()
@@ -83,8 +81,6 @@ def test_a_config_that_breaks_the_parser_is_one_line_and_exit_2(
 
 async def plan(vlm: FakeVLM, **overrides: Any) -> PlanResult:
     values: dict[str, Any] = {
-        "kind": "openai",
-        "base_url": vlm.base_url,
         "model": "test-vlm",
         "connect_timeout_s": 1.0,
         "read_timeout_s": 2.0,
@@ -93,11 +89,7 @@ async def plan(vlm: FakeVLM, **overrides: Any) -> PlanResult:
         "retry_backoff_s": 0.02,
         "retry_backoff_max_s": 0.05,
     }
-    planner = VlmPlanner(PlannerConfig(**(values | overrides)), SecretStr(API_KEY))
-    try:
-        return await planner.plan(make_request())
-    finally:
-        await planner.aclose()
+    return await plan_once(vlm.planner_config(**(values | overrides)))
 
 
 def response_json(tmp_path: Path, result: PlanResult) -> dict[str, Any]:
@@ -168,17 +160,6 @@ def test_ids_have_a_bound_in_the_schema_and_in_validation() -> None:
 # --- session files ------------------------------------------------------------------------
 
 
-def _decision(event_id: str) -> Decision:
-    return Decision(
-        event_id=event_id,
-        mode="proposed",
-        planner="rules",
-        planner_calls=1,
-        status=DecisionStatus.WAITED,
-        actions=[WaitAction(type="wait", code="no_valid_completion", reason="no valid completion")],
-    )
-
-
 EVENTS = ("ev-0001", "ev-0002", "ev-0003", "ev-0004")
 
 
@@ -193,7 +174,7 @@ def damaged_session(tmp_path: Path) -> Path:
         write_event_dir(recorder.event_dir(event_id), request.event, request.payload)
         with (root / layout.EVENTS_FILE).open("a") as fh:
             fh.write(json.dumps({"event_id": event_id, "trigger": "event"}) + "\n")
-        recorder.record_decision(_decision(event_id))
+        recorder.record_decision(waited_decision(event_id))
     recorder.close("completed")
     events = root / layout.EVENTS_DIR
     masks = events / "ev-0001" / "masks.npz"
@@ -203,7 +184,7 @@ def damaged_session(tmp_path: Path) -> Path:
     marked = events / "ev-0003" / "post_marked.jpg"
     marked.write_bytes(marked.read_bytes()[: marked.stat().st_size // 2])
     with (root / layout.DECISIONS_FILE).open("a") as fh:
-        fh.write(_decision("ev-0005").model_dump_json()[:30])  # the crash, mid-write
+        fh.write(waited_decision("ev-0005").model_dump_json()[:30])  # the crash, mid-write
     with (root / layout.EVENTS_FILE).open("a") as fh:
         fh.write('{"event_id": "ev-00')
     return root

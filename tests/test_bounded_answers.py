@@ -43,8 +43,6 @@ ENDLESS = Stream(prefix=ANSWER_START, interval_s=0.002)
 
 def config(vlm: FakeVLM, **overrides: Any) -> PlannerConfig:
     values: dict[str, Any] = {
-        "kind": "openai",
-        "base_url": vlm.base_url,
         "model": "test-vlm",
         "connect_timeout_s": 1.0,
         "read_timeout_s": 1.0,
@@ -54,8 +52,7 @@ def config(vlm: FakeVLM, **overrides: Any) -> PlannerConfig:
         "retry_backoff_max_s": 0.05,
         "max_response_bytes": LIMIT,
     }
-    values.update(overrides)
-    return PlannerConfig(**values)
+    return vlm.planner_config(**(values | overrides))
 
 
 async def plan(vlm: FakeVLM, **overrides: Any) -> tuple[PlanResult, float]:
@@ -140,7 +137,7 @@ def _doctor(vlm: FakeVLM, timeout_s: float) -> tuple[threading.Thread, dict[str,
     """``check_endpoint`` on a thread of its own: a check that never returns fails the test
     instead of hanging it."""
     out: dict[str, Any] = {}
-    cfg = Config(planner=PlannerConfig(kind="openai", base_url=vlm.base_url))
+    cfg = Config(planner=vlm.planner_config())
 
     def run() -> None:
         start = time.monotonic()

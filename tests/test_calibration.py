@@ -117,29 +117,22 @@ def test_empty_box_envelope_is_rejected(cal_dir: Path) -> None:
     assert "empty envelope" in _expect_error(cal_dir, "workspace.json", "envelope")
 
 
-def test_empty_polygon_envelope_is_rejected(cal_dir: Path) -> None:
-    def collinear(data: dict[str, Any]) -> None:
-        data["envelope"] = {
-            "kind": "polygon",
-            "polygon": [[0.1, 0.0], [0.2, 0.0], [0.3, 0.0]],
-            "z_min": 0.0,
-            "z_max": 0.3,
-        }
+def _polygon_envelope(cal_dir: Path, polygon: list[list[float]]) -> None:
+    """Make workspace.json's envelope the prism over ``polygon`` (x, y in m), 0 to 0.3 m high."""
 
-    _edit(cal_dir / "workspace.json", collinear)
+    def prism(data: dict[str, Any]) -> None:
+        data["envelope"] = {"kind": "polygon", "polygon": polygon, "z_min": 0.0, "z_max": 0.3}
+
+    _edit(cal_dir / "workspace.json", prism)
+
+
+def test_empty_polygon_envelope_is_rejected(cal_dir: Path) -> None:
+    _polygon_envelope(cal_dir, [[0.1, 0.0], [0.2, 0.0], [0.3, 0.0]])  # collinear
     assert "empty envelope" in _expect_error(cal_dir, "workspace.json", "envelope")
 
 
 def test_polygon_envelope_is_accepted(cal_dir: Path) -> None:
-    def polygon(data: dict[str, Any]) -> None:
-        data["envelope"] = {
-            "kind": "polygon",
-            "polygon": [[0.05, -0.25], [0.3, -0.25], [0.3, 0.25], [0.05, 0.25]],
-            "z_min": 0.0,
-            "z_max": 0.3,
-        }
-
-    _edit(cal_dir / "workspace.json", polygon)
+    _polygon_envelope(cal_dir, [[0.05, -0.25], [0.3, -0.25], [0.3, 0.25], [0.05, 0.25]])
     cal = load_calibration(cal_dir)
     assert cal.workspace.contains((0.15, 0.0, 0.05))
     assert not cal.workspace.contains((0.15, 0.3, 0.05))

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -16,6 +13,7 @@ from typer.testing import CliRunner
 from assistd.cli import app
 from assistd.session.reader import SessionReader
 from assistd.sources.rs_writer import write_recording
+from tests.loop_helpers import daemon_argv, sigterm_when_ready
 from tests.notify_socket import NotifySocket
 from tests.rs_helpers import make_frames
 
@@ -182,32 +180,17 @@ def test_sigterm_stops_a_running_daemon_cleanly_within_5_s(recording: Path, tmp_
     env = {**os.environ, "NOTIFY_SOCKET": sock.path, "WATCHDOG_USEC": "400000"}
     env.pop("WATCHDOG_PID", None)
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "assistd",
-            "run",
-            "--config",
-            str(config),
-            "--session-dir",
-            str(tmp_path / "session"),
-        ],
+        daemon_argv(config, tmp_path / "session"),
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    try:
+
+    def ready() -> None:
         assert sock.wait_for("READY=1", timeout=20), proc.stderr
-        time.sleep(1.0)
-        sent = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=10)
-        took = time.monotonic() - sent
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+
+    stdout, stderr, took = sigterm_when_ready(proc, ready)
     messages = sock.receive(0.1)
     sock.close()
     assert proc.returncode == 0, stderr

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -22,6 +21,7 @@ from assistd.session.reader import SessionReader
 from assistd.session.recorder import SessionRecorder
 from assistd.types import DecisionStatus
 from tests.fake_vlm import API_KEY, FakeVLM, completion, plan_json
+from tests.loop_helpers import daemon_argv
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -57,9 +57,8 @@ data_dir = "{tmp_path / "data"}"
 def test_assistd_run_assists_on_the_simulator_and_records_everything(tmp_path: Path) -> None:
     config = write_config(tmp_path)
     session = tmp_path / "session"
-    argv = ["run", "--config", str(config), "--max-events", "2", "--session-dir", str(session)]
     run = subprocess.run(
-        [sys.executable, "-m", "assistd", *argv],
+        daemon_argv(config, session, "--max-events", "2"),
         capture_output=True,
         text=True,
         timeout=300,

@@ -10,7 +10,7 @@ import asyncio
 import math
 import struct
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,18 +39,11 @@ TOOL_Z = FAST_SETTINGS.tool_offset_mm[2]
 CAL = load_default()
 
 
-@pytest.fixture(scope="module")
-def shared() -> Iterator[SimRig]:
-    rig = asyncio.run(SimRig.open(rate=50.0))
-    yield rig
-    asyncio.run(rig.close())
-
-
 @pytest.fixture
-async def rig(shared: SimRig) -> SimRig:
-    shared.arm.motion_timeout_s = 5.0
-    await shared.reset(World.from_calibration(shared.calibration), rate=50.0)
-    return shared
+async def rig(shared_rig: SimRig) -> SimRig:
+    shared_rig.arm.motion_timeout_s = 5.0
+    await shared_rig.reset(World.from_calibration(shared_rig.calibration), rate=50.0)
+    return shared_rig
 
 
 def table(hooks: WorldHooks, **physics: float) -> World:

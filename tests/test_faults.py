@@ -25,9 +25,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -35,7 +33,6 @@ import pytest
 from typer.testing import CliRunner
 
 from assistd.arms.serial_worker import bounded
-from assistd.arms.sim import SimArm
 from assistd.cli import app
 from assistd.config import SimCamera, SupervisorConfig, load_config
 from assistd.errors import CameraError, RecordingError
@@ -54,10 +51,14 @@ from tests.loop_helpers import (
     assert_stopped_since,
     check_session,
     closed_port,
+    daemon_argv,
     openai_planner,
     read_state_until,
     run_loop,
+    sigterm_when_ready,
+    sim_arm,
     until,
+    until_the_arm_moves,
     write_loop_config,
 )
 from tests.rs_helpers import make_frames
@@ -235,10 +236,7 @@ async def test_a_fatal_camera_error_mid_motion_stops_the_daemon_with_a_clear_mes
     marks: dict[str, int] = {}
 
     async def damage_while_moving(pipeline: Pipeline) -> None:
-        arm = pipeline.arm
-        assert isinstance(arm, SimArm)
-        await until(lambda: pipeline.state.phase == "executing", "the robot phase", 60)
-        await until(lambda: arm.emulator.snapshot().moving, "the arm moving")
+        arm = await until_the_arm_moves(pipeline)
         marks["received"] = len(arm.emulator.received())
         source.after = source.next_frame + 1
 
@@ -250,8 +248,7 @@ async def test_a_fatal_camera_error_mid_motion_stops_the_daemon_with_a_clear_mes
     (decision,) = check_session(tmp_path / "s", status="failed")
     assert decision.status is DecisionStatus.FAILED
     assert "interrupted" in (decision.rejection_reason or "")
-    arm = pipeline.arm
-    assert isinstance(arm, SimArm)
+    arm = sim_arm(pipeline)
     assert_stopped_since(arm.emulator, marks["received"])
 
 
@@ -316,10 +313,7 @@ async def test_a_serial_port_that_goes_silent_or_away_mid_motion_fails_the_decis
     marks: dict[str, int] = {}
 
     async def fault_mid_motion(pipeline: Pipeline) -> None:
-        arm = pipeline.arm
-        assert isinstance(arm, SimArm)
-        await until(lambda: pipeline.state.phase == "executing", "the robot phase", 60)
-        await until(lambda: arm.emulator.snapshot().moving, "the arm moving")
+        arm = await until_the_arm_moves(pipeline)
         await asyncio.sleep(0.3)
         marks["received"] = len(arm.emulator.received())
         if fault == "silent":
@@ -346,8 +340,7 @@ async def test_a_serial_port_that_goes_silent_or_away_mid_motion_fails_the_decis
     assert expected in outcome.detail, outcome.detail
     execution = json.loads((tmp_path / "s" / "events" / "ev0002" / "execution.json").read_text())
     report = execution["steps"][0]["attempts"][0]["execution"]
-    arm = pipeline.arm
-    assert isinstance(arm, SimArm)
+    arm = sim_arm(pipeline)
     if fault == "silent":
         # The stop reached the firmware (which runs what it no longer acknowledges) and no
         # motion came after it; the record says that the stop went unacknowledged.
@@ -366,25 +359,21 @@ def test_sigterm_during_a_motion_stops_the_arm_and_exits_0_within_5_s(tmp_path: 
     config = write_loop_config(tmp_path, scenario=SOLVABLE_FIRST)
     state_file = tmp_path / "run" / "state.json"
     session = tmp_path / "session"
-    argv = ["run", "--config", str(config), "--session-dir", str(session)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "assistd", *argv],
+        daemon_argv(config, session),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         cwd=tmp_path,
     )
-    try:
-        read_state_until(state_file, lambda s: s["phase"] == "executing", "the robot phase", 90)
-        time.sleep(1.0)  # well into the first motion (the pick's approach takes seconds)
-        sent = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=10)
-        took = time.monotonic() - sent
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    # A second after the robot phase began: well into the first motion (the pick's approach
+    # takes seconds).
+    stdout, stderr, took = sigterm_when_ready(
+        proc,
+        lambda: read_state_until(
+            state_file, lambda s: s["phase"] == "executing", "the robot phase", 90
+        ),
+    )
     assert proc.returncode == 0, stderr[-3000:]
     assert took < 5.0
     logs = [json.loads(line) for line in stderr.splitlines() if line.startswith("{")]

@@ -25,6 +25,7 @@ from assistd.arms.sim import SimArm, open_sim_arm
 from assistd.config import ArmConfig
 from assistd.errors import ArmError
 from assistd.sim.firmware import Cmd, FirmwareFaults, Silence
+from tests.loop_helpers import record_stops
 
 FAST = MyCobotSettings(poll_interval_s=0.01, gripper_settle_s=0.05, stall_s=0.2)
 GARBLED = (327.67, 90.0, 20.0, -70.0, 0.0, 0.0)  # joint 1: int16 0x7FFF / 100
@@ -49,12 +50,18 @@ def sent(arm: SimArm, cmd: int, mark: int) -> int:
     return sum(1 for f in arm.emulator.received()[mark:] if f.cmd == cmd)
 
 
-async def test_a_joint_reading_past_the_limits_is_asked_again_then_named(arm: SimArm) -> None:
-    arm.emulator.faults = FirmwareFaults(angles_reading=GARBLED)
+async def status_error(arm: SimArm, faults: FirmwareFaults) -> tuple[str, int]:
+    """Ask for the status under ``faults``, which must fail: the ArmError's message, and the
+    firmware's frame count before the asking (for :func:`sent`)."""
+    arm.emulator.faults = faults
     mark = len(arm.emulator.received())
     with pytest.raises(ArmError) as excinfo:
         await arm.status()
-    message = str(excinfo.value)
+    return str(excinfo.value), mark
+
+
+async def test_a_joint_reading_past_the_limits_is_asked_again_then_named(arm: SimArm) -> None:
+    message, mark = await status_error(arm, FirmwareFaults(angles_reading=GARBLED))
     assert "get_angles: a bad reply 3 times in a row" in message, message
     assert "joint 1 reads 327.67°, outside the myCobot 280's -168…168°" in message, message
     assert sent(arm, Cmd.GET_ANGLES, mark) == 3  # retried as a bad reply
@@ -70,11 +77,7 @@ async def test_one_bad_joint_reading_is_survived(arm: SimArm) -> None:
 
 
 async def test_a_gripper_reading_past_100_is_asked_again_then_named(arm: SimArm) -> None:
-    arm.emulator.faults = FirmwareFaults(gripper_reading=208)
-    mark = len(arm.emulator.received())
-    with pytest.raises(ArmError) as excinfo:
-        await arm.status()
-    message = str(excinfo.value)
+    message, mark = await status_error(arm, FirmwareFaults(gripper_reading=208))
     assert "get_gripper_value: a bad reply 3 times in a row" in message, message
     assert "the gripper reads 208, outside its 0…100" in message, message
     assert sent(arm, Cmd.GET_GRIPPER_VALUE, mark) == 3
@@ -119,14 +122,7 @@ async def test_silent_firmware_fails_within_three_reply_timeouts_and_names_them(
     arm = open_sim_arm(ArmConfig(kind="sim", reply_timeout_s=0.3), settings=FAST)
     try:
         await arm.connect()
-        stops: list[float] = []
-        real_stop = arm._mc.stop
-
-        def spy() -> object:
-            stops.append(time.monotonic())
-            return real_stop()
-
-        arm._mc.stop = spy
+        stops = record_stops(arm)
         arm.emulator.faults = FirmwareFaults(silence=Silence.ALL)
         mark = len(arm.emulator.received())
         start = time.monotonic()

@@ -15,7 +15,6 @@ import errno
 import json
 import os
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,7 +28,7 @@ from assistd.cli import app
 from assistd.errors import StorageError
 from assistd.sim.firmware import Cmd
 from assistd.storage import write_image
-from tests.loop_helpers import SOLVABLE_FIRST, run_loop, write_loop_config
+from tests.loop_helpers import SOLVABLE_FIRST, daemon_argv, run_loop, write_loop_config
 
 
 @contextlib.contextmanager
@@ -69,18 +68,7 @@ def test_a_full_tmpfs_stops_the_daemon_before_any_motion(tmp_path: Path) -> None
         fill(disk, leave_kb=160)  # the session's first files fit, an event's do not
         started = time.monotonic()
         done = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "assistd",
-                "run",
-                "--config",
-                str(config),
-                "--session-dir",
-                str(disk / "s"),
-                "--duration",
-                "120",
-            ],
+            daemon_argv(config, disk / "s", "--duration", "120"),
             capture_output=True,
             text=True,
             timeout=180,

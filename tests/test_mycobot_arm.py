@@ -14,7 +14,6 @@ import logging
 import math
 import struct
 import termios
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -51,6 +50,7 @@ from assistd.geometry.kinematics import (
     matrix_to_pose,
     pose_to_matrix,
 )
+from assistd.sim.clock import RateClock
 from assistd.sim.firmware import (
     Cmd,
     EmulatorConfig,
@@ -60,7 +60,7 @@ from assistd.sim.firmware import (
     Silence,
 )
 from assistd.sim.world import Pose2D, World
-from tests.loop_helpers import until
+from tests.loop_helpers import record_stops, until
 
 CALIBRATION = load_default()
 LIMITS = SafetyLimits.from_workspace(CALIBRATION.workspace, SafetyConfig())
@@ -78,26 +78,6 @@ COMMANDS = {  # what the arm is told to do; everything else is polling
     Cmd.PAUSE,
     Cmd.RESUME,
 }
-
-
-class RateClock:
-    """A monotonic clock running ``rate`` times as fast as real time; the rate can change."""
-
-    def __init__(self, rate: float = 1.0) -> None:
-        self._lock = threading.Lock()
-        self._real = time.monotonic()
-        self._at = self._real
-        self._rate = rate
-
-    def __call__(self) -> float:
-        with self._lock:
-            return self._at + self._rate * (time.monotonic() - self._real)
-
-    def set_rate(self, rate: float) -> None:
-        with self._lock:
-            now = time.monotonic()
-            self._at += self._rate * (now - self._real)
-            self._real, self._rate = now, rate
 
 
 def new_world(*blocks_mm: tuple[float, float]) -> World:
@@ -371,14 +351,7 @@ async def test_a_vanished_port_mid_motion_fails_within_a_bounded_time_after_a_st
     await arm.connect()
     assert arm.emulator.snapshot().powered  # connect switched it on
     assert Cmd.POWER_ON in [f.cmd for f in arm.emulator.received()]
-    attempts: list[float] = []
-    real_stop = arm._mc.stop
-
-    def spy() -> object:
-        attempts.append(time.monotonic())
-        return real_stop()
-
-    arm._mc.stop = spy
+    attempts = record_stops(arm)
     try:
         move = asyncio.ensure_future(arm.move_joints([0, 0, 0, 0, 0, 0], 10))
         await until(lambda: arm.emulator.snapshot().moving, "the arm moving", 5.0)

@@ -27,14 +27,16 @@ from assistd.cli import app
 from assistd.loop.pipeline import Pipeline
 from assistd.session.reader import SessionReader
 from assistd.sim.firmware import Cmd
-from assistd.types import DecisionStatus
+from assistd.types import Decision, DecisionStatus
 from assistd.ui.server import add_operator_page
 from tests.browser import CHROMIUM_FLAGS, require_chromium
 from tests.loop_helpers import (
     MOTION_COMMANDS,
     SOLVABLE_FIRST,
+    Injector,
     assert_stopped_since,
     run_loop,
+    sim_arm,
     until,
     write_loop_config,
 )
@@ -105,6 +107,19 @@ async def waits_for_ok(page: Page) -> str:
     return text.split(":", 1)[0]
 
 
+async def run_with_the_page(
+    config: Path, session_dir: Path, operate: Injector
+) -> tuple[Pipeline, Decision]:
+    """Run the loop of ``config`` with the operator page and ``operate`` beside it (it ends the
+    run); it must exit 0 with one decision. Returns the pipeline and that decision."""
+    pipeline, code = await run_loop(
+        config, session_dir, inject=operate, timeout_s=120, prepare=add_operator_page
+    )
+    assert code == 0
+    (decision,) = SessionReader(session_dir).decisions()
+    return pipeline, decision
+
+
 def motion_since(arm: SimArm, mark: int) -> list[str]:
     """The motion commands the firmware received after its ``mark``-th frame."""
     return [Cmd(f.cmd).name for f in arm.emulator.received()[mark:] if f.cmd in MOTION_COMMANDS]
@@ -117,8 +132,7 @@ async def test_veto_during_the_confirmation_window_and_the_arm_never_moves(
     marks: dict[str, object] = {}
 
     async def operate(pipeline: Pipeline) -> None:
-        arm = pipeline.arm
-        assert isinstance(arm, SimArm)
+        arm = sim_arm(pipeline)
         async with browser_page(chromium) as page:
             await page.goto(await page_url(pipeline))
             await sees_the_loop_live(page)
@@ -140,11 +154,7 @@ async def test_veto_during_the_confirmation_window_and_the_arm_never_moves(
         marks["moves"] = motion_since(arm, int(str(marks["received"])))
         pipeline.supervisor.request_stop("the test is done")
 
-    _, code = await run_loop(
-        config, tmp_path / "s", inject=operate, timeout_s=120, prepare=add_operator_page
-    )
-    assert code == 0
-    (decision,) = SessionReader(tmp_path / "s").decisions()
+    _, decision = await run_with_the_page(config, tmp_path / "s", operate)
     assert decision.status is DecisionStatus.VETOED
     assert decision.rejection_reason == "vetoed on the operator page"
     assert decision.actions  # the plan that was vetoed is on record
@@ -160,8 +170,7 @@ async def test_pause_during_the_confirmation_window_holds_the_plan(
     marks: dict[str, object] = {}
 
     async def operate(pipeline: Pipeline) -> None:
-        arm = pipeline.arm
-        assert isinstance(arm, SimArm)
+        arm = sim_arm(pipeline)
         url = await page_url(pipeline)
         assert url.startswith("http://127.0.0.1:")
         async with browser_page(chromium) as page:
@@ -175,11 +184,7 @@ async def test_pause_during_the_confirmation_window_holds_the_plan(
         marks["moves"] = motion_since(arm, int(str(marks["received"])))
         pipeline.supervisor.request_stop("the test is done")
 
-    _, code = await run_loop(
-        config, tmp_path / "s", inject=operate, timeout_s=120, prepare=add_operator_page
-    )
-    assert code == 0
-    (decision,) = SessionReader(tmp_path / "s").decisions()
+    _, decision = await run_with_the_page(config, tmp_path / "s", operate)
     assert decision.status is DecisionStatus.VETOED
     assert decision.rejection_reason == "assistance is paused on the operator page"
     assert marks["moves"] == [], f"the arm moved while paused: {marks['moves']}"
@@ -193,8 +198,7 @@ async def test_stop_during_the_motion_reaches_the_arm_within_200_ms_and_a_token_
     marks: dict[str, float] = {}
 
     async def operate(pipeline: Pipeline) -> None:
-        arm = pipeline.arm
-        assert isinstance(arm, SimArm)
+        arm = sim_arm(pipeline)
         url = await page_url(pipeline)
         async with httpx.AsyncClient() as client:
             refused = await client.get(url + "api/state")
@@ -228,18 +232,12 @@ async def test_stop_during_the_motion_reaches_the_arm_within_200_ms_and_a_token_
             await until(lambda: not pipeline.operator.paused, "assistance resumed")
         pipeline.supervisor.request_stop("the test is done")
 
-    pipeline, code = await run_loop(
-        config, tmp_path / "s", inject=operate, timeout_s=120, prepare=add_operator_page
-    )
-    assert code == 0
+    pipeline, decision = await run_with_the_page(config, tmp_path / "s", operate)
     print("stop reached the firmware after", marks["stop_after_s"])
     assert marks["stop_after_s"] <= STOP_WITHIN_S, marks
-    (decision,) = SessionReader(tmp_path / "s").decisions()
     assert decision.status is DecisionStatus.FAILED
     assert decision.verification is not None and decision.verification.failure == "Stopped"
-    arm = pipeline.arm
-    assert isinstance(arm, SimArm)
-    assert_stopped_since(arm.emulator, int(marks["received"]))
+    assert_stopped_since(sim_arm(pipeline).emulator, int(marks["received"]))
 
 
 # --- the command line: one clear line for each address it cannot serve ----------------------

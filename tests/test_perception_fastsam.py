@@ -23,7 +23,7 @@ import pytest
 from assistd.bench.parse_scenes import Scene, block_labels, match_masks, scene_set
 from assistd.config import Config, PerceptionConfig
 from assistd.errors import ConfigError
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.perception.fastsam import FastSAMSegmenter, FastSAMSettings, filter_masks
 from assistd.perception.foreground import foreground
 from assistd.perception.parser import Parser
@@ -31,11 +31,6 @@ from assistd.perception.table_plane import SceneGeometry, TablePlane, fit_table_
 
 FASTSAM_S_PARAMETERS = 11_790_483
 """FastSAM-s is YOLOv8s-seg with one class: this many parameters."""
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
 
 
 @pytest.fixture(scope="module")

@@ -8,23 +8,12 @@ import numpy as np
 import pytest
 
 from assistd.bench.parse_scenes import block_labels, match_masks
-from assistd.config import Config
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.perception.object_map import match_previous, reading_order
 from assistd.perception.parser import Parser
 from assistd.sim.render import Renderer
 from assistd.sim.world import Pose2D, World
 from assistd.types import Intrinsics, ObjectMap
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
-
-
-@pytest.fixture(scope="module")
-def parser(cal: Calibration) -> Parser:
-    return Parser.from_config(Config(), cal)
 
 
 @pytest.fixture(scope="module")

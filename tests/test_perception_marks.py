@@ -20,7 +20,7 @@ from assistd.bench.parse_scenes import (
 from assistd.bench.segment import compare_pre_marks
 from assistd.config import Config, PerceptionConfig
 from assistd.errors import ConfigError
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.logs import configure_logging
 from assistd.perception.glyph_features import rectify_top
 from assistd.perception.marks import draw_label, draw_marks, label_rect
@@ -30,16 +30,6 @@ from assistd.planning.payload import build_payload, payload_size
 from assistd.types import ObjectMap
 
 U8 = npt.NDArray[np.uint8]
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
-
-
-@pytest.fixture(scope="module")
-def parser(cal: Calibration) -> Parser:
-    return Parser.from_config(Config(), cal)
 
 
 @pytest.fixture(scope="module")

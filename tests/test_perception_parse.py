@@ -23,7 +23,7 @@ from assistd.bench.parse_scenes import (
     summarise,
 )
 from assistd.config import Config
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.perception.object_measure import measure_height
 from assistd.perception.parser import Parser, ParseResult
 from assistd.perception.segmenter import Instance, Segmenter
@@ -35,16 +35,6 @@ from assistd.sim.world import Block, World
 from assistd.types import Frame, Mask, ObjectMap
 
 Cut = Callable[[Instance, SceneGeometry], tuple[Mask, Mask]]
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
-
-
-@pytest.fixture(scope="module")
-def parser(cal: Calibration) -> Parser:
-    return Parser.from_config(Config(), cal)
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.perception.table_plane import (
     SceneGeometry,
     TablePlane,
@@ -19,11 +19,6 @@ from assistd.perception.table_plane import (
 from assistd.sim.render import Renderer
 from assistd.sim.scenarios import get_scenario
 from assistd.types import Frame
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
 
 
 @pytest.fixture(scope="module")

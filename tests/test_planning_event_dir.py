@@ -16,7 +16,7 @@ from assistd.geometry.calibration import load_default
 from assistd.planning.base import PlanRequest
 from assistd.session.event_dir import read_event_dir, write_event_dir
 from assistd.sim.scenarios import suite
-from assistd.types import ObjectInstance, ObjectMap
+from assistd.types import ObjectMap
 from tests.fake_vlm import API_KEY, FakeVLM, completion, make_request, pick_place, plan_json
 
 runner = CliRunner()
@@ -31,18 +31,7 @@ def demo_request() -> PlanRequest:
     world = suite("demo", cal)[0].final_world()
     object_map = object_map_of(world, cal)
     masked = {
-        i: ObjectInstance(
-            id=o.id,
-            box=o.box,
-            mask=np.eye(6, dtype=bool) if i % 2 else np.zeros((6, 6), bool),
-            score=o.score,
-            anchor=o.anchor,
-            centroid_cam=o.centroid_cam,
-            size_m=o.size_m,
-            grasp=o.grasp,
-            symbol=o.symbol,
-            symbol_confidence=o.symbol_confidence,
-        )
+        i: dataclasses.replace(o, mask=np.eye(6, dtype=bool) if i % 2 else np.zeros((6, 6), bool))
         for i, o in object_map.objects.items()
     }
     return make_request("proposed", ObjectMap(masked))
@@ -126,6 +115,11 @@ def write_demo(tmp_path: Path) -> Path:
     return write_event_dir(tmp_path / "events" / "e0001", request.event, request.payload)
 
 
+def openai_plan_args(event_dir: Path, config: Path) -> list[str]:
+    """``assistd plan`` of ``event_dir`` with the openai planner of ``config``."""
+    return ["plan", str(event_dir), "--planner", "openai", "-c", str(config)]
+
+
 def demo_answer(event_dir: Path) -> str:
     """The model's right answer to the demo event: pick the "5", place it right of "="."""
     objects = json.loads((event_dir / "objects.json").read_text())["objects"]
@@ -154,19 +148,7 @@ def test_plan_command_with_a_vlm_then_replayed(
     monkeypatch.setenv("ASSISTD_VLM_API_KEY", API_KEY)
     with FakeVLM([completion(answer)]) as vlm:
         config = vlm.config(tmp_path, "deadline_s = 5.0\n")
-        result = runner.invoke(
-            app,
-            [
-                "plan",
-                str(event_dir),
-                "--planner",
-                "openai",
-                "-c",
-                str(config),
-                "--out",
-                str(event_dir),
-            ],
-        )
+        result = runner.invoke(app, [*openai_plan_args(event_dir, config), "--out", str(event_dir)])
     assert result.exit_code == 0, result.output
     assert vlm.received[0].headers["Authorization"] == f"Bearer {API_KEY}"
     assert answer in result.stdout and "plan (act):" in result.stdout
@@ -202,7 +184,7 @@ def test_plan_command_mode_option_changes_what_is_sent(
     with FakeVLM([completion(wait)]) as vlm:
         config = tmp_path / "vlm.toml"
         config.write_text(f"[planner]\nkind = 'openai'\nbase_url = '{vlm.base_url}'\n")
-        base = ["plan", str(event_dir), "--planner", "openai", "-c", str(config)]
+        base = openai_plan_args(event_dir, config)
         proposed = runner.invoke(app, [*base, "--mode", "proposed"])
         post_only = runner.invoke(app, [*base, "--mode", "post_only"])
     assert proposed.exit_code == 1, proposed.output

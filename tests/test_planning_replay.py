@@ -7,17 +7,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from pydantic import SecretStr
 
 from assistd.config import PlannerConfig
 from assistd.errors import SessionError
 from assistd.planning.base import PlanResult
 from assistd.planning.replay import ReplayPlanner, VirtualClock
 from assistd.planning.rules import RulesPlanner
-from assistd.planning.vlm_planner import VlmPlanner
 from assistd.session.event_dir import write_event_dir, write_plan_records
 from tests.fake_vlm import (
-    API_KEY,
     GOOD_PLAN,
     FakeVLM,
     Reply,
@@ -25,28 +22,23 @@ from tests.fake_vlm import (
     make_request,
     pick_place,
     plan_json,
+    plan_once,
 )
 
 
 def cfg(vlm: FakeVLM, **overrides: Any) -> PlannerConfig:
     values: dict[str, Any] = {
-        "kind": "openai",
-        "base_url": vlm.base_url,
         "read_timeout_s": 0.3,
         "deadline_s": 3.0,
         "retry_backoff_s": 0.02,
         "retry_backoff_max_s": 0.1,
     }
-    return PlannerConfig(**(values | overrides))
+    return vlm.planner_config(**(values | overrides))
 
 
 async def live(replies: list[Reply], **overrides: Any) -> PlanResult:
     with FakeVLM(replies) as vlm:
-        planner = VlmPlanner(cfg(vlm, **overrides), SecretStr(API_KEY))
-        try:
-            return await planner.plan(make_request())
-        finally:
-            await planner.aclose()
+        return await plan_once(cfg(vlm, **overrides))
 
 
 def same_decision(a: PlanResult, b: PlanResult) -> None:
@@ -104,9 +96,7 @@ async def test_replay_from_a_session_by_event_id_then_by_order(tmp_path: Path) -
     )
     second_request = make_request(event_id="e0002")
     with FakeVLM([completion(wait_plan)]) as vlm:
-        planner = VlmPlanner(cfg(vlm), SecretStr(API_KEY))
-        second = await planner.plan(second_request)
-        await planner.aclose()
+        second = await plan_once(cfg(vlm), second_request)
     session = tmp_path / "session"
     write_plan_records(session / "events" / "e0001", first)
     write_plan_records(session / "events" / "e0002", second)
@@ -224,15 +214,10 @@ async def test_a_backoff_that_overslept_the_deadline_replays_as_it_ran(tmp_path:
         kind="openai", base_url="http://model.invalid/v1", read_timeout_s=0.3,
         deadline_s=1.0, retry_backoff_s=0.02, retry_backoff_max_s=0.05, max_retries=6,
     )  # fmt: skip
-    planner = VlmPlanner(
-        config, SecretStr(API_KEY), transport=httpx.MockTransport(time_out),
-        sleep=oversleep, clock=clock,
-    )  # fmt: skip
     request = make_request()
-    try:
-        original = await planner.plan(request)
-    finally:
-        await planner.aclose()
+    original = await plan_once(
+        config, request, transport=httpx.MockTransport(time_out), sleep=oversleep, clock=clock
+    )
     assert "the decision deadline passed" in (original.rejection_reason or ""), original
     assert len(original.calls) == 2
     event_dir = write_event_dir(

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.planning.base import PlanResult
 from assistd.planning.rules import NO_COMPLETION, RulesPlanner
 from assistd.planning.validate import validate_plan
@@ -28,16 +28,6 @@ from assistd.types import Event, ObjectInstance, ObjectMap, PickAction, PlaceAct
 from tests.fake_vlm import instance, make_request
 
 GAP_M = 0.005  # the task's nominal gap between blocks of a row (assistd/sim/scenario_generator.py)
-
-
-@pytest.fixture(scope="module")
-def calibration() -> Calibration:
-    return load_default()
-
-
-@pytest.fixture(scope="module")
-def sim40(calibration: Calibration) -> list[Scenario]:
-    return suite("sim40", calibration)
 
 
 def object_map_of(
@@ -55,17 +45,10 @@ def object_map_of(
         obj = instance(block.id, (float(u), float(v)), symbol, tuple(float(c) for c in cam))
         x0, y0 = np.floor(corners.min(axis=0)).astype(int)
         x1, y1 = np.ceil(corners.max(axis=0)).astype(int)
-        objects[block.id] = ObjectInstance(
-            id=obj.id,
+        objects[block.id] = dataclasses.replace(
+            obj,
             box=(int(x0), int(y0), int(x1), int(y1)),
-            mask=obj.mask,
-            score=obj.score,
-            anchor=obj.anchor,
-            centroid_cam=obj.centroid_cam,
             size_m=(block.size, block.size, block.height),
-            grasp=obj.grasp,
-            symbol=obj.symbol,
-            symbol_confidence=obj.symbol_confidence,
         )
     return ObjectMap(objects)
 
@@ -95,16 +78,16 @@ async def plan_scene(
 
 
 async def test_solves_every_solvable_sim40_scene_and_waits_on_every_unsolvable_one(
-    calibration: Calibration, sim40: list[Scenario]
+    cal: Calibration, sim40: list[Scenario]
 ) -> None:
-    planner = RulesPlanner(calibration)
+    planner = RulesPlanner(cal)
     assert len(sim40) == 40 and sum(s.solvable for s in sim40) == 20
     for scenario in sim40:
         world = scenario.final_world()
-        result = await plan_scene(planner, object_map_of(world, calibration), scenario.id)
+        result = await plan_scene(planner, object_map_of(world, cal), scenario.id)
         assert result.ok, (scenario.id, result.rejection_reason)
         assert result.plan is not None
-        assert validate_plan(result.plan, object_map_of(world, calibration)).ok
+        assert validate_plan(result.plan, object_map_of(world, cal)).ok
         if scenario.solvable:
             assert result.outcome == "act", (scenario.id, result.plan.actions)
             done = execute(world, result)
@@ -126,11 +109,11 @@ async def test_solves_every_solvable_sim40_scene_and_waits_on_every_unsolvable_o
 
 
 @pytest.mark.parametrize("name", ["smoke", "demo"])
-async def test_other_suites(name: str, calibration: Calibration) -> None:
-    planner = RulesPlanner(calibration)
-    for scenario in suite(name, calibration):
+async def test_other_suites(name: str, cal: Calibration) -> None:
+    planner = RulesPlanner(cal)
+    for scenario in suite(name, cal):
         world = scenario.final_world()
-        result = await plan_scene(planner, object_map_of(world, calibration))
+        result = await plan_scene(planner, object_map_of(world, cal))
         assert result.plan is not None
         if scenario.solvable:
             expected = scenario.expression + scenario.expected_result
@@ -140,11 +123,11 @@ async def test_other_suites(name: str, calibration: Calibration) -> None:
 
 
 async def test_the_paper_case_picks_5_and_places_it_right_of_equals(
-    calibration: Calibration,
+    cal: Calibration,
 ) -> None:
-    scenario = suite("demo", calibration)[0]
+    scenario = suite("demo", cal)[0]
     world = scenario.final_world()
-    result = await plan_scene(RulesPlanner(calibration), object_map_of(world, calibration))
+    result = await plan_scene(RulesPlanner(cal), object_map_of(world, cal))
     assert result.plan is not None
     pick, place = result.plan.actions
     assert isinstance(pick, PickAction) and world.block(pick.target_id).symbol == "5"
@@ -159,11 +142,11 @@ def _scene(scenario_id: str, sim40: list[Scenario]) -> Scenario:
 
 
 async def test_before_the_person_finishes_there_is_nothing_to_complete(
-    calibration: Calibration, sim40: list[Scenario]
+    cal: Calibration, sim40: list[Scenario]
 ) -> None:
-    planner = RulesPlanner(calibration)
+    planner = RulesPlanner(cal)
     for scenario in sim40[:6]:
-        result = await plan_scene(planner, object_map_of(scenario.initial_world(), calibration))
+        result = await plan_scene(planner, object_map_of(scenario.initial_world(), cal))
         assert result.outcome == "wait", scenario.id
         assert result.plan is not None
         (action,) = result.plan.actions
@@ -171,13 +154,13 @@ async def test_before_the_person_finishes_there_is_nothing_to_complete(
 
 
 async def test_an_unreadable_block_in_the_row_means_wait(
-    calibration: Calibration, sim40: list[Scenario]
+    cal: Calibration, sim40: list[Scenario]
 ) -> None:
     scenario = next(s for s in sim40 if s.solvable)
     world = scenario.final_world()
     row_block = world.reading_order(world.blocks_in("work_area"))[0]
-    object_map = object_map_of(world, calibration, {row_block.id: None})
-    result = await plan_scene(RulesPlanner(calibration), object_map)
+    object_map = object_map_of(world, cal, {row_block.id: None})
+    result = await plan_scene(RulesPlanner(cal), object_map)
     assert result.outcome == "wait"
     assert result.plan is not None
     assert f"cannot read the symbol of block(s) {row_block.id}" in str(result.plan.actions[0])
@@ -187,7 +170,7 @@ async def test_an_unreadable_block_in_the_row_means_wait(
 
 
 async def test_an_unreadable_result_candidate_cannot_be_chosen(
-    calibration: Calibration, sim40: list[Scenario]
+    cal: Calibration, sim40: list[Scenario]
 ) -> None:
     scenario = next(s for s in sim40 if s.solvable and len(s.expected_result) == 1)
     world = scenario.final_world()
@@ -196,7 +179,7 @@ async def test_an_unreadable_result_candidate_cannot_be_chosen(
         for b in world.blocks_in("candidate_tray")
         if b.symbol == scenario.expected_result
     }
-    result = await plan_scene(RulesPlanner(calibration), object_map_of(world, calibration, hidden))
+    result = await plan_scene(RulesPlanner(cal), object_map_of(world, cal, hidden))
     assert result.plan is not None
     (action,) = result.plan.actions
     assert isinstance(action, WaitAction) and NO_COMPLETION in action.reason
@@ -206,32 +189,28 @@ async def test_an_unreadable_result_candidate_cannot_be_chosen(
 
 
 async def test_low_confidence_symbols_count_as_unreadable(
-    calibration: Calibration, sim40: list[Scenario]
+    cal: Calibration, sim40: list[Scenario]
 ) -> None:
     scenario = next(s for s in sim40 if s.solvable)
-    object_map = object_map_of(scenario.final_world(), calibration)
+    object_map = object_map_of(scenario.final_world(), cal)
     shaky = ObjectMap(
         {
             i: instance(o.id, o.anchor, o.symbol, o.centroid_cam, confidence=0.3)
             for i, o in object_map.objects.items()
         }
     )
-    assert (await plan_scene(RulesPlanner(calibration), shaky)).outcome == "act"
-    strict = RulesPlanner(calibration, min_symbol_confidence=0.5)
+    assert (await plan_scene(RulesPlanner(cal), shaky)).outcome == "act"
+    strict = RulesPlanner(cal, min_symbol_confidence=0.5)
     assert (await plan_scene(strict, shaky)).outcome == "wait"
 
 
-async def test_printed_glyphs_are_understood(
-    calibration: Calibration, sim40: list[Scenario]
-) -> None:
+async def test_printed_glyphs_are_understood(cal: Calibration, sim40: list[Scenario]) -> None:
     for scenario in sim40:
         if scenario.operator not in "*/" or not scenario.solvable:
             continue
         world = scenario.final_world()
         printed = {b.id: display(b.symbol) for b in world}  # "×", "÷" as a reader might return
-        result = await plan_scene(
-            RulesPlanner(calibration), object_map_of(world, calibration, printed)
-        )
+        result = await plan_scene(RulesPlanner(cal), object_map_of(world, cal, printed))
         expected = scenario.expression + scenario.expected_result
         assert execute(world, result).read("work_area") == expected, scenario.id
 
@@ -265,9 +244,9 @@ def _row_world(calibration: Calibration, row: str, tray: str) -> World:
         ("3-7=-", "4", "3-7=-4"),
     ],
 )
-async def test_hand_made_rows(calibration: Calibration, row: str, tray: str, expected: str) -> None:
-    world = _row_world(calibration, row, tray)
-    result = await plan_scene(RulesPlanner(calibration), object_map_of(world, calibration))
+async def test_hand_made_rows(cal: Calibration, row: str, tray: str, expected: str) -> None:
+    world = _row_world(cal, row, tray)
+    result = await plan_scene(RulesPlanner(cal), object_map_of(world, cal))
     assert result.outcome == "act", result.plan
     assert execute(world, result).read("work_area") == expected
 
@@ -291,10 +270,10 @@ async def test_hand_made_rows(calibration: Calibration, row: str, tray: str, exp
     ],
 )
 async def test_hand_made_rows_to_wait_on(
-    calibration: Calibration, row: str, tray: str, code: str, reason: str
+    cal: Calibration, row: str, tray: str, code: str, reason: str
 ) -> None:
-    world = _row_world(calibration, row, tray)
-    result = await plan_scene(RulesPlanner(calibration), object_map_of(world, calibration))
+    world = _row_world(cal, row, tray)
+    result = await plan_scene(RulesPlanner(cal), object_map_of(world, cal))
     assert result.plan is not None
     (action,) = result.plan.actions
     assert isinstance(action, WaitAction)
@@ -302,33 +281,33 @@ async def test_hand_made_rows_to_wait_on(
     assert action.code == code
 
 
-async def test_objects_outside_both_regions_are_ignored(calibration: Calibration) -> None:
-    world = _row_world(calibration, "2+3=", "7")
+async def test_objects_outside_both_regions_are_ignored(cal: Calibration) -> None:
+    world = _row_world(cal, "2+3=", "7")
     world.add_block("5", Pose2D(0.28, 0.18, 0.0))  # far corner: neither work area nor tray
-    object_map = object_map_of(world, calibration)
-    planner = RulesPlanner(calibration)
+    object_map = object_map_of(world, cal)
+    planner = RulesPlanner(cal)
     scene = planner.read_scene(object_map)
     assert scene.row_text() == "2+3=" and len(scene.ignored) == 1
     result = await plan_scene(planner, object_map)
     assert result.outcome == "wait"  # the stray "5" is not a candidate
 
 
-async def test_a_broken_object_map_becomes_a_rejection(calibration: Calibration) -> None:
+async def test_a_broken_object_map_becomes_a_rejection(cal: Calibration) -> None:
     class Broken(ObjectMap):
         def ids(self) -> list[int]:
             raise RuntimeError("parser bug")
 
     request = make_request("post_only")
     broken = dataclasses.replace(request, event=Event(request.event.snapshot, Broken({})))
-    result = await RulesPlanner(calibration).plan(broken)
+    result = await RulesPlanner(cal).plan(broken)
     assert result.plan is None
     assert result.rejection_reason == "planner error: RuntimeError: parser bug"
 
 
-def test_read_scene_orders_by_image_column(calibration: Calibration) -> None:
-    world = _row_world(calibration, "1+2=", "")
-    object_map = object_map_of(world, calibration)
-    scene = RulesPlanner(calibration).read_scene(object_map)
+def test_read_scene_orders_by_image_column(cal: Calibration) -> None:
+    world = _row_world(cal, "1+2=", "")
+    object_map = object_map_of(world, cal)
+    scene = RulesPlanner(cal).read_scene(object_map)
     anchors: list[Any] = [object_map[b.id].anchor[0] for b in scene.row]
     assert anchors == sorted(anchors)  # left to right in the image
     assert scene.row_text() == "1+2="
@@ -343,13 +322,13 @@ def _unread(object_map: ObjectMap, could_be: dict[int, tuple[str, ...] | None]) 
 
 
 async def test_an_unread_operator_no_reading_of_which_completes_is_no_valid_completion(
-    calibration: Calibration, sim40: list[Scenario]
+    cal: Calibration, sim40: list[Scenario]
 ) -> None:
-    planner = RulesPlanner(calibration)
+    planner = RulesPlanner(cal)
     scenario = next(s for s in sim40 if not s.solvable and "-" in s.expression)
     world = scenario.final_world()
     op = next(b for b in world.blocks_in("work_area") if b.symbol == "-")
-    full = object_map_of(world, calibration)
+    full = object_map_of(world, cal)
     # "-" or "=" (a second "=" is no expression): neither can be completed.
     result = await plan_scene(planner, _unread(full, {op.id: ("-", "=")}))
     assert result.plan is not None
@@ -363,19 +342,19 @@ async def test_an_unread_operator_no_reading_of_which_completes_is_no_valid_comp
 
 
 async def test_an_unread_block_a_reading_of_which_completes_is_unreadable_not_a_guess(
-    calibration: Calibration, sim40: list[Scenario]
+    cal: Calibration, sim40: list[Scenario]
 ) -> None:
     scenario = next(s for s in sim40 if s.solvable and "+" in s.expression)
     world = scenario.final_world()
     op = next(b for b in world.blocks_in("work_area") if b.symbol == "+")
-    unread = _unread(object_map_of(world, calibration), {op.id: ("+", "=")})
-    result = await plan_scene(RulesPlanner(calibration), unread)
+    unread = _unread(object_map_of(world, cal), {op.id: ("+", "=")})
+    result = await plan_scene(RulesPlanner(cal), unread)
     assert result.outcome == "wait" and result.plan is not None
     assert result.plan.actions[0].code == "unreadable"
 
 
 async def test_an_unread_candidate_the_reader_rules_out_is_not_the_missing_symbol(
-    calibration: Calibration, sim40: list[Scenario]
+    cal: Calibration, sim40: list[Scenario]
 ) -> None:
     scenario = next(s for s in sim40 if s.solvable and len(s.expected_result) == 1)
     world = scenario.final_world()
@@ -383,7 +362,7 @@ async def test_an_unread_candidate_the_reader_rules_out_is_not_the_missing_symbo
         b for b in world.blocks_in("candidate_tray") if b.symbol == scenario.expected_result
     )
     others = [s for s in "0123456789" if s != scenario.expected_result]
-    planner, full = RulesPlanner(calibration), object_map_of(world, calibration)
+    planner, full = RulesPlanner(cal), object_map_of(world, cal)
     for allowed, code in ((tuple(others[:2]), "no_valid_completion"), (None, "unreadable")):
         result = await plan_scene(planner, _unread(full, {result_block.id: allowed}))
         assert result.plan is not None

@@ -14,16 +14,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from pydantic import SecretStr
 
 from assistd import logs
 from assistd.config import Config, PlannerConfig
 from assistd.logs import configure_logging
-from assistd.planning.vlm_planner import VlmPlanner
 from assistd.session.event_dir import write_event_dir, write_plan_records
 from assistd.session.recorder import SessionRecorder
 from assistd.types import Decision, DecisionStatus
-from tests.fake_vlm import API_KEY, GOOD_PLAN, FakeVLM, Reply, completion, make_request
+from tests.fake_vlm import API_KEY, GOOD_PLAN, FakeVLM, Reply, completion, make_request, plan_once
 
 ECHO = {"error": {"message": f"Incorrect API key provided: {API_KEY}", "key": API_KEY}}
 
@@ -61,12 +59,7 @@ async def test_the_key_is_in_no_log_line_and_no_file(captured: io.StringIO, tmp_
     for n, script in enumerate(scripts):
         request = make_request(event_id=f"e{n:04d}")
         with FakeVLM(script) as vlm:
-            planner = VlmPlanner(
-                PlannerConfig(kind="openai", base_url=vlm.base_url, retry_backoff_s=0.01),
-                SecretStr(API_KEY),
-            )
-            result = await planner.plan(request)
-            await planner.aclose()
+            result = await plan_once(vlm.planner_config(retry_backoff_s=0.01), request)
         assert all(r.headers["Authorization"] == f"Bearer {API_KEY}" for r in vlm.received)
         event_dir = session.event_dir(request.event_id)
         write_event_dir(event_dir, request.event, request.payload)

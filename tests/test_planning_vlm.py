@@ -32,13 +32,12 @@ from tests.fake_vlm import (
     make_request,
     pick_place,
     plan_json,
+    plan_once,
 )
 
 
 def config(vlm: FakeVLM, **overrides: Any) -> PlannerConfig:
     values: dict[str, Any] = {
-        "kind": "openai",
-        "base_url": vlm.base_url,
         "model": "test-vlm",
         "provider": "openai",
         "connect_timeout_s": 1.0,
@@ -48,16 +47,11 @@ def config(vlm: FakeVLM, **overrides: Any) -> PlannerConfig:
         "retry_backoff_s": 0.02,
         "retry_backoff_max_s": 0.1,
     }
-    values.update(overrides)
-    return PlannerConfig(**values)
+    return vlm.planner_config(**(values | overrides))
 
 
 async def run(vlm: FakeVLM, request: Any = None, **overrides: Any) -> PlanResult:
-    planner = VlmPlanner(config(vlm, **overrides), SecretStr(API_KEY))
-    try:
-        return await planner.plan(request or make_request())
-    finally:
-        await planner.aclose()
+    return await plan_once(config(vlm, **overrides), request)
 
 
 def assert_safe(result: PlanResult, request: Any = None) -> None:
@@ -275,11 +269,7 @@ async def test_unreachable_endpoint_is_rejected() -> None:
     with FakeVLM() as vlm:
         url = vlm.base_url  # the port is closed once the server has stopped
         cfg = config(vlm, max_retries=1)
-    planner = VlmPlanner(cfg.model_copy(update={"base_url": url}), SecretStr(API_KEY))
-    try:
-        result = await planner.plan(make_request())
-    finally:
-        await planner.aclose()
+    result = await plan_once(cfg.model_copy(update={"base_url": url}))
     assert result.plan is None
     assert "connect" in (result.rejection_reason or "")
     assert result.planner_calls == 2
@@ -395,11 +385,7 @@ async def test_ground_check_rejects_what_grounding_cannot_do() -> None:
         return "place right of 3 leaves the workspace envelope"
 
     with FakeVLM([completion(GOOD_PLAN), completion(GOOD_PLAN)]) as vlm:
-        planner = VlmPlanner(config(vlm), SecretStr(API_KEY), ground_check=outside_envelope)
-        try:
-            result = await planner.plan(make_request())
-        finally:
-            await planner.aclose()
+        result = await plan_once(config(vlm), ground_check=outside_envelope)
     assert result.plan is None and calls == [2, 2]
     assert "grounding: place right of 3 leaves the workspace envelope" in (
         result.rejection_reason or ""

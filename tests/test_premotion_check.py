@@ -9,18 +9,13 @@ import numpy as np
 import pytest
 
 from assistd.config import Config
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.perception.parser import Parser
 from assistd.perception.premotion_check import moved_since
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
 from assistd.sim.world import Pose2D, World
 from assistd.types import Frame, ObjectMap
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
 
 
 @pytest.fixture(scope="module")

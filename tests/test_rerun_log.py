@@ -11,7 +11,6 @@ from assistd.geometry.calibration import load_default
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
 from assistd.types import (
-    Decision,
     DecisionStatus,
     EventSnapshot,
     Grasp,
@@ -20,6 +19,7 @@ from assistd.types import (
     PickAction,
     Trigger,
 )
+from tests.decision_helpers import rules_decision
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402  (needs the optional SDK)
@@ -57,13 +57,8 @@ def test_snapshots_objects_targets_and_decisions_are_in_the_file(tmp_path: Path)
         post.timestamp, [("grasp 0", (0.2, 0.0, 0.03)), ("place right of 3", (0.2, -0.05, 0.03))]
     )
     log.arm_pose(post.timestamp, (0.1, 0.0, 0.2), np.eye(3))
-    decision = Decision(
-        event_id="ev-0001",
-        mode="proposed",
-        planner="rules",
-        planner_calls=1,
-        status=DecisionStatus.EXECUTED,
-        actions=[PickAction(type="pick", target_id=0)],
+    decision = rules_decision(
+        "ev-0001", DecisionStatus.EXECUTED, actions=[PickAction(type="pick", target_id=0)]
     )
     log.decision(post.timestamp, decision)
     log.close()

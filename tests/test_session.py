@@ -13,6 +13,7 @@ from assistd.session import layout
 from assistd.session.reader import SessionReader
 from assistd.session.recorder import SessionRecorder
 from assistd.types import Decision, DecisionStatus, Outcome, PickAction, PlaceAction
+from tests.decision_helpers import rules_decision
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -25,12 +26,9 @@ def config_with_calibration(tmp_path: Path) -> Config:
 
 
 def decision(event_id: str, status: DecisionStatus) -> Decision:
-    return Decision(
-        event_id=event_id,
-        mode="proposed",
-        planner="rules",
-        planner_calls=1,
-        status=status,
+    return rules_decision(
+        event_id,
+        status,
         actions=[
             PickAction(type="pick", target_id=3),
             PlaceAction(type="place", reference_id=1, relative_pos="right", offset_scale=1.0),

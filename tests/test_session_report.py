@@ -24,8 +24,9 @@ from assistd.session import layout
 from assistd.session.recorder import SessionRecorder
 from assistd.sim.scenarios import get_scenario
 from assistd.sim.scene import SimScene
-from assistd.types import Decision, DecisionStatus, Outcome, PickAction, PlaceAction, WaitAction
+from assistd.types import DecisionStatus, Outcome, PickAction, PlaceAction
 from tests.browser import CHROMIUM_FLAGS, require_chromium
+from tests.decision_helpers import rules_decision, waited_decision
 
 HOSTILE = "<script>alert('pwned')</script> I will place 5 right of ="
 
@@ -46,12 +47,9 @@ def _session(tmp_path: Path) -> Path:
     cv2.imwrite(str(folder / layout.VERIFY_IMAGE), scene.render(40).color)
     (folder / layout.PLAN_FILE).write_text(json.dumps({"plan": {"reasoning": HOSTILE}}))
     recorder.record_decision(
-        Decision(
-            event_id="ev-0001",
-            mode="proposed",
-            planner="rules",
-            planner_calls=1,
-            status=DecisionStatus.EXECUTED,
+        rules_decision(
+            "ev-0001",
+            DecisionStatus.EXECUTED,
             goal="2+3=5",
             actions=[
                 PickAction(type="pick", target_id=4),
@@ -61,18 +59,7 @@ def _session(tmp_path: Path) -> Path:
             latency_s=0.012,
         )
     )
-    recorder.record_decision(
-        Decision(
-            event_id="ev-0002",
-            mode="proposed",
-            planner="rules",
-            planner_calls=1,
-            status=DecisionStatus.WAITED,
-            actions=[
-                WaitAction(type="wait", code="no_valid_completion", reason="no valid completion")
-            ],
-        )
-    )
+    recorder.record_decision(waited_decision("ev-0002"))
     recorder.close("completed")
     return root
 

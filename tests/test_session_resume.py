@@ -24,20 +24,12 @@ from assistd.session.recorder import SessionRecorder
 from assistd.sim.human_undo import undo_robot_placements
 from assistd.sources.sim import SimSource
 from assistd.types import Decision, DecisionStatus, WaitAction
+from tests.decision_helpers import waited_decision
 from tests.loop_helpers import SOLVABLE_FIRST, run_loop, until, write_loop_config
 
 
 def waited(event_id: str) -> Decision:
-    action = WaitAction(type="wait", code="not_finished", reason="still building")
-    return Decision(
-        event_id=event_id,
-        mode="proposed",
-        planner="rules",
-        planner_calls=1,
-        status=DecisionStatus.WAITED,
-        actions=[action],
-        latency_s=0.1,
-    )
+    return waited_decision(event_id, "not_finished", "still building", latency_s=0.1)
 
 
 def test_a_resumed_session_appends_and_numbers_on(tmp_path: Path) -> None:

@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.sim.human import Hover, HumanStyle, Move
 from assistd.sim.human_geometry import PINCH_BELOW_TOP_M, HandPose, arm_primitives
 from assistd.sim.human_plan import plan_human
@@ -29,11 +29,6 @@ from assistd.sim.world import Block, Pose2D, World
 Mask = npt.NDArray[np.bool_]
 PLACEMENT_TOLERANCE_M = 0.005  # 5σ of the default 1 mm placement noise
 PLACEMENT_TOLERANCE_RAD = math.radians(8.0)
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.sim.primitives import Box, Cylinder, Polygon, Sphere
 from assistd.sim.render import Renderer, glyph_texture
 from assistd.sim.scenarios import suite
@@ -17,11 +17,6 @@ from assistd.sim.sensor_noise import NoiseModel
 from assistd.sim.typefaces import BlockPrint, choose_print
 from assistd.sim.world import BLOCK_COLOR, SYMBOLS, Block, Pose2D, World
 from assistd.types import Frame
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
 
 
 @pytest.fixture(scope="module")

@@ -10,17 +10,12 @@ import numpy as np
 import pytest
 
 import assistd.sim.render as render_module
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.sim.primitives import Box, Cylinder, Polygon, Primitive, Sphere
 from assistd.sim.render import Renderer
 from assistd.sim.scenarios import suite
 from assistd.sim.world import World
 from assistd.types import Frame
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
 
 
 def _arm(swing: float) -> list[Primitive]:

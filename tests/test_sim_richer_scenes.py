@@ -12,12 +12,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from assistd.config import load_config
 from assistd.eval.metrics import score
 from assistd.eval.runner import EvalSettings, one_decision_point, run_trial
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.perception.non_blocks import tall_patches
 from assistd.perception.parser import Parser
 from assistd.planning.rules import RulesPlanner
@@ -26,22 +25,11 @@ from assistd.sim.props import CLEARANCE_M, Prop
 from assistd.sim.render import Renderer
 from assistd.sim.scenario import Scenario
 from assistd.sim.scenario_generator import generate
-from assistd.sim.scenarios import suite
 from assistd.sim.scene import SimScene
 from assistd.sim.world import Pose2D, World
 from assistd.types import ObjectMap, PickAction, PlaceAction
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
-
-
-@pytest.fixture(scope="module")
-def sim40(cal: Calibration) -> list[Scenario]:
-    return suite("sim40", cal)
 
 
 def _together(sc: Scenario) -> bool:

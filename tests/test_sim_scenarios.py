@@ -13,21 +13,11 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.sim.scenario import Scenario
 from assistd.sim.scenario_generator import generate
 from assistd.sim.scenarios import SUITES, get_scenario, suite
 from assistd.sim.world import Physics, Pose2D, World, display, from_display
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
-
-
-@pytest.fixture(scope="module")
-def sim40(cal: Calibration) -> list[Scenario]:
-    return suite("sim40", cal)
 
 
 def _all(cal: Calibration) -> list[Scenario]:

@@ -14,7 +14,7 @@ import pytest
 
 from assistd.config import RecordingCamera, SimCamera
 from assistd.errors import ConfigError, EndOfStream, RecordingError, SourceError
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.sim.export import export_scenario, load_truth, truth_path
 from assistd.sim.render import DEPTH_SCALE
 from assistd.sim.scenario import Scenario
@@ -30,11 +30,6 @@ from assistd.types import Frame
 from tests.rs_helpers import read_all
 
 FAST = 1e9  # simulated seconds per wall second: as fast as rendering goes
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import pytest
 from assistd.config import SimCamera, parse_config
 from assistd.errors import ConfigError
 from assistd.fonts import Typeface, names, rotation, typeface, typefaces
-from assistd.geometry.calibration import Calibration, load_default
+from assistd.geometry.calibration import Calibration
 from assistd.package_data import data_dir
 from assistd.sim.render import Renderer
 from assistd.sim.render_process import RenderProcess
@@ -24,11 +24,6 @@ from assistd.sources.sim import SimSource
 
 SIZE = 64
 HANDWRITING = "DkgHandwriting Regular"
-
-
-@pytest.fixture(scope="module")
-def cal() -> Calibration:
-    return load_default()
 
 
 def _ink_box(texture: npt.NDArray[np.uint8], symbol: str) -> tuple[int, int, int, int]:

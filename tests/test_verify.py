@@ -9,7 +9,6 @@ neighbours are caught and labelled, and retries recover the recoverable ones.
 
 from __future__ import annotations
 
-import asyncio
 import math
 from collections.abc import Iterator
 from dataclasses import replace
@@ -35,7 +34,7 @@ from assistd.sim.firmware import Pose as FirmwarePose
 from assistd.sim.scenarios import suite
 from assistd.sim.true_object_map import ObservedMap, observe_world
 from assistd.sim.world import Physics, Pose2D, World
-from assistd.types import ObjectMap, PickAction, PlaceAction, Plan
+from assistd.types import Action, ObjectMap, PickAction, PlaceAction, Plan
 
 CAL = load_default()
 CONFIG = sim_config()
@@ -61,21 +60,23 @@ def block(world: World, symbol: str) -> int:
     return next(b.id for b in world if b.symbol == symbol)
 
 
+def five_right_of_equals(world: World, seen: ObservedMap) -> list[Action]:
+    """Pick the "5" and place it right of the "=", by their IDs in ``seen`` (a look at
+    ``world``): the plan of these tests, and what a retry re-issues."""
+    return [
+        PickAction(type="pick", target_id=seen.id_of(block(world, "5"))),
+        PlaceAction(
+            type="place",
+            reference_id=seen.id_of(block(world, "=")),
+            relative_pos="right",
+            offset_scale=1.0,
+        ),
+    ]
+
+
 def place_five(world: World) -> tuple[ObservedMap, GroundedPlan]:
     seen = observe_world(world, CAL)
-    plan = Plan(
-        reasoning="",
-        goal="",
-        actions=[
-            PickAction(type="pick", target_id=seen.id_of(block(world, "5"))),
-            PlaceAction(
-                type="place",
-                reference_id=seen.id_of(block(world, "=")),
-                relative_pos="right",
-                offset_scale=1.0,
-            ),
-        ],
-    )
+    plan = Plan(reasoning="", goal="", actions=five_right_of_equals(world, seen))
     return seen, GROUNDER.ground(plan, seen.map)
 
 
@@ -168,16 +169,7 @@ def test_an_execution_error_comes_first_and_a_missed_grasp_is_retried() -> None:
     assert verdict.failure == "Grasp" and verdict.recoverable and verdict.failed_pairs == [0]
     assert verdict.detail.startswith("execution: closed on nothing")
     retry = retry_plan(grounded, verdict)
-    after = observe_world(world, CAL)
-    assert retry.actions == [
-        PickAction(type="pick", target_id=after.id_of(block(world, "5"))),
-        PlaceAction(
-            type="place",
-            reference_id=after.id_of(block(world, "=")),
-            relative_pos="right",
-            offset_scale=1.0,
-        ),
-    ]
+    assert retry.actions == five_right_of_equals(world, observe_world(world, CAL))
     arm_failure = replace(report, kind="arm", error="serial error")
     assert verify(world, grounded, arm_failure).failure == "Arm"
     assert not verify(world, grounded, arm_failure).recoverable
@@ -224,17 +216,10 @@ class Slipping(WorldHooks):
         super().on_gripper_open(tcp)
 
 
-@pytest.fixture(scope="module")
-def shared() -> Iterator[SimRig]:
-    rig = asyncio.run(SimRig.open(rate=50.0))
-    yield rig
-    asyncio.run(rig.close())
-
-
 @pytest.fixture
-async def rig(shared: SimRig) -> SimRig:
-    await shared.reset(World.from_calibration(CAL), rate=50.0)
-    return shared
+async def rig(shared_rig: SimRig) -> SimRig:
+    await shared_rig.reset(World.from_calibration(CAL), rate=50.0)
+    return shared_rig
 
 
 def bind(rig: SimRig, hooks: WorldHooks) -> None:
@@ -244,11 +229,11 @@ def bind(rig: SimRig, hooks: WorldHooks) -> None:
 
 
 @pytest.fixture
-def restore_hooks(shared: SimRig) -> Iterator[None]:
-    hooks = shared.hooks
+def restore_hooks(shared_rig: SimRig) -> Iterator[None]:
+    hooks = shared_rig.hooks
     yield
-    shared.arm.emulator.set_hooks(hooks)
-    shared.hooks = hooks
+    shared_rig.arm.emulator.set_hooks(hooks)
+    shared_rig.hooks = hooks
 
 
 async def run_step(

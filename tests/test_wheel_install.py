@@ -21,7 +21,7 @@ import pytest
 from packaging.requirements import Requirement
 
 from tests.fake_vlm import API_KEY, FakeVLM, completion
-from tests.test_planning_event_dir import demo_answer, write_demo
+from tests.test_planning_event_dir import demo_answer, openai_plan_args, write_demo
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -118,15 +118,7 @@ def test_plan_with_the_model_server_uses_the_shipped_prompts(root: Path, away: P
     with FakeVLM([completion(demo_answer(event_dir))]) as vlm:
         config = vlm.config(away)
         done = assistd(
-            root,
-            away,
-            "plan",
-            str(event_dir),
-            "--planner",
-            "openai",
-            "-c",
-            str(config),
-            env={"ASSISTD_VLM_API_KEY": API_KEY},
+            root, away, *openai_plan_args(event_dir, config), env={"ASSISTD_VLM_API_KEY": API_KEY}
         )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "plan (act):" in done.stdout
