@@ -12,10 +12,16 @@ array is built over a ``memoryview`` of the storage, so numpy's views refer to i
 collapses a view's base only down to the first array whose base is not an array) rather than to
 the storage behind it, and a finalizer on it sees the last of them go. A copy (``np.array``,
 pickling) holds nothing of the pool.
+
+Each buffer is a memory map of its own, not a block of malloc's heap: buffers that live for the
+whole run would otherwise sit among the short-lived blocks of parsing and encoding and keep the
+heap from closing its holes. A pool keeps ``keep_free`` returned buffers for reuse and unmaps
+the rest, so the frames a burst of events held are given back to the system once it is over.
 """
 
 from __future__ import annotations
 
+import mmap
 import threading
 import weakref
 from dataclasses import dataclass
@@ -25,20 +31,31 @@ import numpy as np
 import numpy.typing as npt
 
 
+KEEP_FREE = 4
+"""Returned buffers a pool keeps for reuse: a frame's worth of slack between the frame being
+filled and the oldest one a stage lets go of, with room to spare."""
+
+
 @dataclass(slots=True)
 class PoolStats:
     allocated: int = 0
-    """Buffers created: the most held at once, plus the one being filled."""
+    """Buffers mapped: the most held at once, plus the one being filled, plus any mapped
+    again after a burst's were given back."""
+    released: int = 0
+    """Buffers unmapped on their return, beyond ``keep_free``."""
     taken: int = 0
     """Buffers handed out, fresh or reused."""
 
 
 class BufferPool:
-    """Buffers of one shape and dtype; :meth:`take` reuses a returned one before making one."""
+    """Buffers of one shape and dtype; :meth:`take` reuses a returned one before mapping one."""
 
-    def __init__(self, shape: tuple[int, ...], dtype: npt.DTypeLike) -> None:
+    def __init__(
+        self, shape: tuple[int, ...], dtype: npt.DTypeLike, keep_free: int = KEEP_FREE
+    ) -> None:
         self.shape = shape
         self.dtype = np.dtype(dtype)
+        self.keep_free = keep_free
         self.stats = PoolStats()
         self._free: list[npt.NDArray[Any]] = []
         self._lock = threading.Lock()
@@ -51,7 +68,8 @@ class BufferPool:
             if storage is None:
                 self.stats.allocated += 1
         if storage is None:
-            storage = np.empty(self.shape, self.dtype)
+            size = int(np.prod(self.shape)) * self.dtype.itemsize
+            storage = np.frombuffer(mmap.mmap(-1, size), self.dtype)
         # frombuffer keeps the memoryview as its base (np.ndarray(buffer=...) would look
         # through it to the storage), so every view of the lease refers to the lease.
         lease: npt.NDArray[Any] = np.frombuffer(storage.data.cast("B"), self.dtype)
@@ -65,7 +83,10 @@ class BufferPool:
 
     def _give_back(self, storage: npt.NDArray[Any]) -> None:
         with self._lock:
-            self._free.append(storage)
+            if len(self._free) < self.keep_free:
+                self._free.append(storage)
+            else:
+                self.stats.released += 1  # the last reference: the map goes with it
 
 
 class FramePool:

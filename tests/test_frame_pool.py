@@ -3,10 +3,13 @@ left; and the monitor allocates no image-sized array per frame, as tracemalloc c
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import pickle
+import sys
 import threading
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -68,13 +71,73 @@ def test_a_copy_holds_nothing_of_the_pool() -> None:
 
 
 def test_a_buffer_released_on_another_thread_comes_back() -> None:
-    pool = BufferPool(SHAPE, np.uint8)
+    pool = BufferPool(SHAPE, np.uint8, keep_free=8)
     frames = [pool.take() for _ in range(8)]
     worker = threading.Thread(target=frames.clear)  # the last references die on that thread
     worker.start()
     worker.join()
     assert pool.free == 8
     assert [pool.take() for _ in range(8)] and pool.stats.allocated == 8
+
+
+def test_returns_beyond_keep_free_are_unmapped_and_the_rest_reused() -> None:
+    pool = BufferPool(SHAPE, np.uint8, keep_free=3)
+    burst = [pool.take() for _ in range(10)]
+    del burst
+    assert (pool.free, pool.stats.released) == (3, 7)
+    again = [pool.take() for _ in range(3)]
+    assert (pool.stats.allocated, pool.free) == (10, 0)  # the three kept were handed out
+    assert len({a.__array_interface__["data"][0] for a in again}) == 3
+
+
+FRAME_BYTES = 640 * 480 * 3
+
+
+def _proc_status_kb(field: str) -> int:
+    """A figure of this process from the kernel's /proc/self/status, in KiB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise AssertionError(f"no {field} in /proc/self/status")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc and /proc")
+def test_buffers_are_maps_of_their_own_not_heap_blocks_and_a_bursts_are_given_back() -> None:
+    # glibc's own account (mallinfo2) must not see the buffers, and the kernel's (VmRSS) must
+    # see a burst's memory go once it is returned beyond keep_free.
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallinfo2.restype = _MallInfo2
+    heap_before = libc.mallinfo2()
+    pool = BufferPool((480, 640, 3), np.uint8, keep_free=2)
+    burst = [pool.take() for _ in range(30)]
+    for frame in burst:
+        frame[...] = 1  # touch every page: now resident
+    heap_during, rss_during = libc.mallinfo2(), _proc_status_kb("VmRSS")
+    in_heap = heap_during.uordblks + heap_during.hblkhd - heap_before.uordblks - heap_before.hblkhd
+    assert in_heap < FRAME_BYTES, "the pool's buffers came from malloc"
+    del burst, frame
+    gc.collect()
+    assert (pool.free, pool.stats.released) == (2, 28)
+    freed_kb = rss_during - _proc_status_kb("VmRSS")
+    assert freed_kb * 1024 > 25 * FRAME_BYTES, f"only {freed_kb} KiB went back to the system"
+
+
+class _MallInfo2(ctypes.Structure):
+    _fields_ = [
+        (name, ctypes.c_size_t)
+        for name in (
+            "arena",
+            "ordblks",
+            "smblks",
+            "hblks",
+            "hblkhd",
+            "usmblks",
+            "fsmblks",
+            "uordblks",
+            "fordblks",
+            "keepcost",
+        )
+    ]
 
 
 def test_the_frame_pool_keeps_one_pool_per_shape_and_dtype() -> None:
