@@ -399,9 +399,9 @@ async def run_eval(
         )
 
     if settings.concurrency <= 1:
-        from assistd.malloc_tuning import tune_malloc
+        from assistd.malloc_tuning import FRAMES_ON_HEAP, tune_malloc
 
-        tune_malloc()  # as in a worker (_start_worker)
+        tune_malloc(FRAMES_ON_HEAP)  # as in a worker (_start_worker)
         try:
             for i, (scenario, mode) in enumerate(jobs):
                 done(i, await run_trial(base, scenario, mode, settings, out_dir))
@@ -482,11 +482,11 @@ _stop_requested: EventLike | None = None
 
 
 def _start_worker(level: str, fmt: str, stop: EventLike) -> None:
-    from assistd.malloc_tuning import tune_malloc
+    from assistd.malloc_tuning import FRAMES_ON_HEAP, tune_malloc
 
     global _stop_requested
     _stop_requested = stop
-    tune_malloc()  # a worker lives for one evaluation, not a daemon's months
+    tune_malloc(FRAMES_ON_HEAP)  # a worker lives for one evaluation, not a daemon's months
     configure_logging(level, fmt)
 
 

@@ -130,9 +130,9 @@ def _serve(
     intrinsics: Intrinsics,
 ) -> None:
     """The child: render what the pipe asks for until it closes or says None."""
-    from assistd.malloc_tuning import tune_malloc
+    from assistd.malloc_tuning import FRAMES_ON_HEAP, tune_malloc
 
-    tune_malloc()  # the same few image sizes every frame: the heap reuses them
+    tune_malloc(FRAMES_ON_HEAP)  # the same few image sizes every frame: the heap reuses them
     renderer = Renderer(calibration, seed=seed, noise=noise, intrinsics=intrinsics)
     while True:
         try:
