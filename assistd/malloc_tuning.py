@@ -18,10 +18,11 @@ Two settings, made before any thread starts, stop it:
 * ``M_ARENA_MAX`` 2: the daemon's threads mostly take turns on the GIL, so more arenas buy
   no speed, only more heaps to fragment.
 
-The frames themselves come from a pool (:mod:`assistd.frame_pool`), mapped once. What the
-settings still keep off the heaps are the other large blocks — every object's full-size mask
-at each event, depth in metres, the encoders' buffers, and the SDK's own. Without them, frames
-pooled, a 30-minute soak still rose by 36 MB and stood at ~290 MB (docs/benchmarks.md).
+The frames themselves come from a pool (:mod:`assistd.frame_pool`) of buffers mapped on their
+own, whatever these settings. What the settings still keep off the heaps are the other large
+blocks — every object's full-size mask at each event, depth in metres, the encoders' buffers,
+and the SDK's own. Without them, frames pooled, 30-minute soaks rose by 25-27 MB and stood at
+~260-280 MB; with them by 8 MB, at ~220 MB (docs/benchmarks.md).
 
 Processes that repeat the same frame-sized allocations and are not a long-lived daemon's (an
 ``assistd eval`` worker, the simulator's render process) pass :data:`FRAMES_ON_HEAP` instead:

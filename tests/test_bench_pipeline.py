@@ -82,6 +82,10 @@ async def test_bench_soak_runs_for_simulated_minutes_and_reports_memory(tmp_path
     assert all(s["rss_mb"] > 0 for s in rss["samples"])
     assert rss["warm_at_sim_min"] >= 20 / 60 and rss["trend_mb_per_30_sim_min"] is not None
     assert rss["growth_mb"] == pytest.approx(rss["end_mb"] - rss["warm_mb"], abs=0.05)
+    assert rss["warm_at_sim_min"] < rss["half_way_at_sim_min"] < rss["samples"][-1]["sim_min"]
+    assert rss["growth_second_half_mb"] == pytest.approx(
+        rss["end_mb"] - rss["half_way_mb"], abs=0.05
+    )
     # Everything the pipeline started has ended.
     assert r["tasks_alive_after"] == r["tasks_alive_before"] and r["tasks_left"] == []
     assert r["threads_after"] == r["threads_before"]

@@ -146,6 +146,9 @@ def _rss_figures(
         y = np.array([s["rss_mb"] for s in tail])
         slope = float(np.polyfit(x, y, 1)[0])
     end = samples[-1]["rss_mb"]
+    # Half-way between warm and the end: what still grows once start-up's caches have filled.
+    half_min = (tail[0]["sim_min"] + tail[-1]["sim_min"]) / 2
+    half = next(s for s in tail if s["sim_min"] >= half_min)
     return {
         "before_mb": round(before, 1),
         "first_frame_mb": samples[0]["rss_mb"],
@@ -156,6 +159,9 @@ def _rss_figures(
         "after_shutdown_mb": round(after, 1),
         "growth_mb": round(end - base["rss_mb"], 1),
         "growth_from_first_frame_mb": round(end - samples[0]["rss_mb"], 1),
+        "half_way_mb": half["rss_mb"],
+        "half_way_at_sim_min": half["sim_min"],
+        "growth_second_half_mb": round(end - half["rss_mb"], 1),
         "trend_mb_per_30_sim_min": None if slope is None else round(30.0 * slope, 1),
         "samples": samples,
     }
