@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-
 KEEP_FREE = 4
 """Returned buffers a pool keeps for reuse: a frame's worth of slack between the frame being
 filled and the oldest one a stage lets go of, with room to spare."""
