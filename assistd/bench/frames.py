@@ -81,7 +81,8 @@ async def sdk_alone(recording: Path, *, real_time: bool) -> dict[str, Any]:
 
 
 def _allocated(source: RealSenseSource) -> int:
-    """Colour buffers the frame pool made: the most frames held at once, plus one."""
+    """Colour buffers the frame pool mapped (:attr:`PoolStats.allocated`): the most frames held
+    at once, plus one, plus any mapped again after a burst's were given back."""
     return sum(s.allocated for k, s in source.frame_pool.stats().items() if k.endswith("uint8"))
 
 
@@ -159,7 +160,6 @@ async def bench_frames(
 
 def _summary(pairs: list[dict[str, Any]]) -> dict[str, Any]:
     """The runs at one pace, and the medians over them."""
-    ours = [p["daemon"]["ours_ms_per_frame"] for p in pairs if "ours_ms_per_frame" in p["daemon"]]
 
     def median(values: list[float | None]) -> float | None:
         known = [v for v in values if v is not None]
@@ -169,6 +169,6 @@ def _summary(pairs: list[dict[str, Any]]) -> dict[str, Any]:
         "runs": pairs,
         "sdk_ms_per_frame": median([p["sdk_alone"]["cpu_ms_per_frame"] for p in pairs]),
         "daemon_ms_per_frame": median([p["daemon"]["cpu_ms_per_frame"] for p in pairs]),
-        "ours_ms_per_frame": median(ours),
+        "ours_ms_per_frame": median([p["daemon"].get("ours_ms_per_frame") for p in pairs]),
         "monitor_ms_mean": median([p["daemon"]["monitor_cpu_ms"]["mean"] for p in pairs]),
     }
