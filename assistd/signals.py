@@ -23,10 +23,11 @@ Only ``assistd run`` is armed (:func:`arm_for`): the other commands keep Python'
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from types import FrameType
 from typing import NoReturn
 
@@ -149,14 +150,38 @@ def exit_stopped(stop: StopRequested) -> NoReturn:
     raise SystemExit(0)
 
 
+@contextlib.contextmanager
+def stops_cleanly() -> Iterator[None]:
+    """Make a :class:`StopRequested` a clean exit (:func:`exit_stopped`), also when a library
+    raised another exception from it: a C extension's module initialisation that the signal
+    lands in turns it into ``ImportError: initialization failed``, caused by the stop."""
+    try:
+        yield
+    except BaseException as exc:
+        stop = _stop_behind(exc)
+        if stop is None:
+            raise
+        exit_stopped(stop)
+
+
+def _stop_behind(exc: BaseException) -> StopRequested | None:
+    """``exc`` itself, or the exception that caused it or was being handled, if a stop."""
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        if isinstance(current, StopRequested):
+            return current
+        seen.add(id(current))
+        current = current.__cause__ or current.__context__
+    return None
+
+
 def main() -> None:
     """The ``assistd`` entry point that arms the handlers before anything slow is imported:
     importing the command line (typer, pydantic, numpy, OpenCV) alone takes ~0.4 s here,
     before :func:`assistd.cli.main` runs its first instruction."""
     arm_for(sys.argv[1:])
-    try:
+    with stops_cleanly():
         from assistd.cli import main as cli_main
 
         cli_main()
-    except StopRequested as stop:
-        exit_stopped(stop)

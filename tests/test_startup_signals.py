@@ -168,3 +168,24 @@ async def test_a_stop_recorded_before_the_supervisor_ran_starts_no_stage() -> No
     assert order == ["arm.stop", "session.close"]
     assert sup.stop_reason == "signal SIGTERM" and sup.stopped_in_startup
     assert sup.failure is None
+
+
+def test_a_stop_a_library_wrapped_is_still_a_clean_stop(capsys: pytest.CaptureFixture[str]) -> None:
+    # Seen in CI: SIGTERM landed in scipy's pybind11 module initialisation, which raised
+    # "ImportError: initialization failed" from the StopRequested. (The wrapping is mocked
+    # here by raising it so: the signal's timing cannot be chosen.)
+    with pytest.raises(SystemExit) as exit_info, signals.stops_cleanly():
+        try:
+            raise signals.StopRequested("signal SIGTERM")
+        except signals.StopRequested as stop:
+            raise ImportError("initialization failed") from stop
+    assert exit_info.value.code == 0
+    assert "assistd: stopped by signal SIGTERM during start-up" in capsys.readouterr().err
+
+
+def test_an_error_with_no_stop_behind_it_goes_on_up() -> None:
+    with pytest.raises(ImportError, match="no such module"), signals.stops_cleanly():
+        try:
+            raise KeyError("unrelated")
+        except KeyError as unrelated:
+            raise ImportError("no such module") from unrelated

@@ -92,10 +92,8 @@ def main() -> None:
 
     # First: SIGINT/SIGTERM while `run` starts up are a clean stop (see assistd/signals.py).
     signals.arm_for(sys.argv[1:])
-    try:
+    with signals.stops_cleanly():
         from assistd.malloc_tuning import tune_malloc
 
         tune_malloc()  # before the daemon's threads start their arenas (assistd/malloc_tuning.py)
         app()
-    except signals.StopRequested as stop:
-        signals.exit_stopped(stop)
