@@ -17,6 +17,7 @@ from assistd.session.event_dir import write_event_dir, write_plan_records
 from assistd.session.recorder import SessionRecorder
 from assistd.storage import check_free, recording, write_image, write_json
 from assistd.types import Decision, Event
+from assistd.worker_thread import event_work
 
 log = get_logger("assistd.session")
 
@@ -39,7 +40,7 @@ class SessionEventSink:
                 folder = self.recorder.event_dir(event.event_id)
                 write_event_dir(folder, event, payload, save_depth=self.save_depth)
 
-        await asyncio.to_thread(write)
+        await event_work(write)  # the images' encoders: with the rest of the event's work
 
     async def plan(self, event_id: str, result: PlanResult) -> None:
         def write() -> None:
@@ -61,7 +62,7 @@ class SessionEventSink:
             if result.verify_frame is not None:
                 write_image(folder / layout.VERIFY_IMAGE, result.verify_frame.color)
 
-        await asyncio.to_thread(write)
+        await event_work(write)
 
     async def decision(self, decision: Decision) -> None:
         await self.recorder.arecord_decision(decision)
