@@ -85,22 +85,19 @@ class WorkerThread(Executor):
             self.finished.set_result(None)
 
     def _serve(self) -> None:
-        while (item := self._queue.get()) is not None:
-            self._call(*item)
-            del item  # an idle thread holds no call's arguments (frames, maps)
-
-    @staticmethod
-    def _call(
-        future: Future[Any], fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]
-    ) -> None:
-        if not future.set_running_or_notify_cancel():
-            return  # cancelled while queued: the caller gave up on it
-        try:
-            result = fn(*args, **kwargs)
-        except BaseException as exc:
-            future.set_exception(exc)
-        else:
-            future.set_result(result)
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            future, fn, args, kwargs = item
+            if not future.set_running_or_notify_cancel():
+                continue  # cancelled while queued: the caller gave up on it
+            try:
+                result = fn(*args, **kwargs)
+            except BaseException as exc:
+                future.set_exception(exc)
+            else:
+                future.set_result(result)
 
 
 async def bounded(future: asyncio.Future[T], timeout: float) -> T:

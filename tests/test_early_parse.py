@@ -61,18 +61,3 @@ async def test_another_frame_or_another_previous_map_is_parsed_anew() -> None:
     await ahead.parse(frame(5), second)  # a decision changed the previous map meanwhile
     assert ahead.hits == 0 and ahead.misses == 2
     assert (4, first) in parser.calls and (5, second) in parser.calls
-
-
-async def test_a_superseded_prefetch_that_has_not_started_never_runs() -> None:
-    parser = CountingParser()
-    ahead = Lookahead(parser)
-    previous = ObjectMap()
-    parser.gate.clear()  # the event-work thread is busy with frame 1's parse
-    ahead.prefetch(frame(1), previous)
-    await asyncio.sleep(0.05)
-    ahead.prefetch(frame(2), previous)  # queued behind it
-    ahead.prefetch(frame(3), previous)  # the candidate moved on before 2 started
-    await asyncio.sleep(0.05)  # the cancellation reaches the thread's queue on the loop's turn
-    parser.gate.set()
-    await ahead.parse(frame(3), previous)
-    assert [number for number, _ in parser.calls] == [1, 3] and ahead.hits == 1

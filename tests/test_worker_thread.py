@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
-import gc
 import os
 import threading
-import weakref
 from pathlib import Path
 
 import pytest
@@ -86,15 +84,3 @@ def test_an_events_parse_grounding_and_files_run_on_the_event_thread(
     assert code == 0, pipeline.supervisor.failure
     assert [d.status.value for d in pipeline.decisions] == ["executed"]
     assert threads == {name: {"assistd-event-work"} for name in threads}, threads
-
-
-async def test_an_idle_thread_holds_no_reference_to_its_last_call() -> None:
-    class Big:
-        """Stands for a frame or an object map."""
-
-    big = Big()
-    gone = weakref.ref(big)
-    assert await event_work(lambda b: type(b).__name__, big) == "Big"
-    del big
-    gc.collect()
-    assert gone() is None, "the worker thread still holds the last call's argument"

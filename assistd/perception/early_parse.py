@@ -40,8 +40,6 @@ class Lookahead:
         """Start parsing ``frame`` (called from the event loop); a repeat is a no-op."""
         if self._holds(frame, previous):
             return
-        if self._future is not None:
-            self._future.cancel()  # superseded: one not yet started never runs, nor queues up
         # An executor future, not a task: an unused prefetch left behind at shutdown is not
         # a task the loop must wait for, only a thread finishing a parse.
         future = event_work(self.parser.parse, frame, previous)
