@@ -32,6 +32,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from assistd.arms.serial_worker import bounded
 from assistd.cli import app
 from assistd.config import SimCamera, SupervisorConfig, load_config
 from assistd.errors import CameraError, RecordingError
@@ -44,7 +45,6 @@ from assistd.sim.firmware import FirmwareFaults, Silence
 from assistd.sources.rs_writer import write_recording
 from assistd.sources.sim import SimSource
 from assistd.types import DecisionStatus, Frame
-from assistd.worker_thread import bounded
 from tests.fake_vlm import API_KEY, FakeVLM, Reply, completion, plan_json
 from tests.loop_helpers import (
     SOLVABLE_FIRST,

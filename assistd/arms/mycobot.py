@@ -44,11 +44,11 @@ from assistd.arms.pymycobot_workarounds import (
     import_pymycobot,
     wire_value,
 )
+from assistd.arms.serial_worker import SerialWorker, bounded
 from assistd.config import ArmConfig
 from assistd.errors import ArmError
 from assistd.geometry.kinematics import JOINT_MAX_DEG, JOINT_MIN_DEG
 from assistd.logs import get_logger
-from assistd.worker_thread import WorkerThread, bounded
 
 log = get_logger("assistd.arm")
 
@@ -125,7 +125,7 @@ class MyCobotArm:
         self._tool = offset
         self._tool_inv = np.linalg.inv(offset)
         self._mc: Any = None
-        self._worker: WorkerThread | None = None
+        self._worker: SerialWorker | None = None
         self._refusal: type[Exception] = ArmError  # pymycobot's argument check, once imported
         self._lock: asyncio.Lock | None = None
         self._lock_loop: asyncio.AbstractEventLoop | None = None
@@ -157,7 +157,7 @@ class MyCobotArm:
         if self._mc is not None:
             return
         robot_class, self._refusal = import_pymycobot()
-        worker = self._worker = WorkerThread(f"mycobot {self.port}")
+        worker = self._worker = SerialWorker(f"mycobot {self.port}")
         try:
             # The constructor opens the port and sleeps 1.5 s: bounded like any call.
             construct = worker.submit(self._construct, robot_class)

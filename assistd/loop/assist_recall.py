@@ -46,7 +46,6 @@ from assistd.types import (
     Plan,
     WaitAction,
 )
-from assistd.worker_thread import event_work
 
 log = get_logger("assistd.memory")
 
@@ -136,12 +135,11 @@ class AssistRecall:
     # --- the decision -------------------------------------------------------------------
 
     def decided(self, decision: Decision) -> None:
-        """Queue ``decision`` and record it on the event-work thread (its placements are
-        grounded); cheap, for the event loop."""
+        """Queue ``decision`` and record it from a worker thread; cheap, for the event loop."""
         with self._queue_lock:
             self._pending.append(decision)
         try:
-            future = event_work(self.flush)
+            future = asyncio.get_running_loop().run_in_executor(None, self.flush)
         except RuntimeError:  # no loop (a caller outside the daemon), or one shutting down
             self.flush()
             return

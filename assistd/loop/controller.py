@@ -66,7 +66,6 @@ from assistd.types import (
     Plan,
     Trigger,
 )
-from assistd.worker_thread import event_work
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack  # typing's from Python 3.11
@@ -453,7 +452,7 @@ class Controller:
         self.operator.begin(snapshot.event_id)
         sub = Event(snapshot, act.after_map)
         failed = FailedAttempt(f"{original}-r{n - 1}" if n > 1 else original, plan, act.outcome)
-        payload = await event_work(self.payloads, snapshot, act.after_map, self.mode)
+        payload = await asyncio.to_thread(self.payloads, snapshot, act.after_map, self.mode)
         payload = dataclasses.replace(payload, failed=failed)
         self._write(self.sink.event(sub, payload))
         result, newer = await self._plan_or_newer(sub, payload)
@@ -504,7 +503,7 @@ class Controller:
         objects = await self.lookahead.parse(snapshot.post, self.previous_map)
         self.previous_map = objects
         event = Event(snapshot, objects)
-        payload = await event_work(self.payloads, snapshot, objects, self.mode)
+        payload = await asyncio.to_thread(self.payloads, snapshot, objects, self.mode)
         return event, payload
 
     async def _plan_or_newer(

@@ -25,6 +25,7 @@ all for the plan; anything else, or running out of retries, ends in recovery. Th
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -37,7 +38,6 @@ from assistd.execution.grounding import Grounder
 from assistd.execution.verify import Verdict, Verifier
 from assistd.logs import get_logger
 from assistd.types import Action, ObjectMap, Outcome, PickAction, PlaceAction, Plan
-from assistd.worker_thread import event_work
 
 log = get_logger("assistd.loop.controller")
 
@@ -119,7 +119,7 @@ class ControllerStep:
     async def run(self, plan: Plan, object_map: ObjectMap) -> StepResult:
         start = time.monotonic()
         try:
-            original = await event_work(self.grounder.ground, plan, object_map)
+            original = await asyncio.to_thread(self.grounder.ground, plan, object_map)
         except GroundingError as exc:
             outcome = Outcome(verified=False, attempts=0, failure="Grounding", detail=exc.reason)
             return StepResult(outcome, rejection=exc.reason, seconds=time.monotonic() - start)
@@ -152,7 +152,7 @@ class ControllerStep:
             index = pending[0]
             plan = pairs_plan(original, [index], matches)
             try:
-                grounded = await event_work(self.grounder.ground, plan, latest)
+                grounded = await asyncio.to_thread(self.grounder.ground, plan, latest)
             except GroundingError as exc:
                 return await self._failed(
                     attempts, latest, "Grounding", f"pair {index + 1} refused: {exc.reason}"

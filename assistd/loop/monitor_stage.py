@@ -26,7 +26,6 @@ from assistd.geometry.calibration import Calibration, load_from_config
 from assistd.logs import get_logger
 from assistd.loop.latest_frame import FrameTap
 from assistd.types import EventSnapshot, Frame
-from assistd.worker_thread import event_work
 
 if TYPE_CHECKING:
     from assistd.viz.rerun_log import RerunLog
@@ -116,7 +115,7 @@ async def monitor_frames(
         if rerun is not None and sample is not None:
             rerun.activity(frame.timestamp, sample.rho, sample.intrusion)
             if snapshot is not None:
-                await event_work(rerun.event, snapshot)
+                await asyncio.to_thread(rerun.event, snapshot)
         if snapshot is not None:
             await events.put(snapshot)
         elif prefetch is not None and (candidate := trigger.post_candidate()) is not None:

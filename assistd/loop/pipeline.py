@@ -46,7 +46,6 @@ from assistd.sources.capture import capture
 from assistd.sources.factory import open_source
 from assistd.state import DaemonState, StateFile
 from assistd.types import Decision, EventSnapshot, Frame
-from assistd.worker_thread import event_work
 
 if TYPE_CHECKING:
     from assistd.loop.controller import Controller
@@ -71,7 +70,7 @@ async def log_events(
 ) -> None:
     """The end of today's pipeline: record each event (planning plugs in here)."""
     async for snapshot in events:
-        await event_work(sink.write, snapshot)
+        await asyncio.to_thread(sink.write, snapshot)
         record = event_record(snapshot)
         records.append(record)
         log.info("event recorded", **record)

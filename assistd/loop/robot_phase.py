@@ -9,6 +9,7 @@ compares like with like.
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 from dataclasses import dataclass, field
 
@@ -35,7 +36,6 @@ from assistd.loop.controller import ActResult, Parser
 from assistd.loop.controller_step import ControllerStep
 from assistd.loop.latest_frame import FrameTap
 from assistd.types import Event, Frame, Intrinsics, ObjectMap, Outcome, Plan
-from assistd.worker_thread import event_work
 
 log = get_logger("assistd.robot_phase")
 
@@ -113,12 +113,12 @@ class RobotPhase:
         async def observe() -> ObjectMap:
             frame = await self.tap.fresh(settle_s=self.config.arm.observe_settle_s)
             previous = seen[-1][1] if seen else objects
-            fresh = await event_work(self.parser.parse, frame, previous)
+            fresh = await asyncio.to_thread(self.parser.parse, frame, previous)
             seen.append((frame, fresh))
             return fresh
 
         baseline = self.tap.latest() or event.snapshot.post
-        corridor = await event_work(self._corridor, grounder, plan, objects)
+        corridor = await asyncio.to_thread(self._corridor, grounder, plan, objects)
         self.watch.begin(baseline, corridor)
         step = ControllerStep(
             grounder, self.executor, verifier, observe, max_retries=self.config.arm.max_retries
@@ -146,7 +146,7 @@ class RobotPhase:
         planner is told it tried names the same blocks. None when it cannot be had."""
         try:
             frame = await self.tap.fresh(settle_s=self.config.arm.observe_settle_s)
-            return frame, await event_work(self.parser.parse, frame, objects)
+            return frame, await asyncio.to_thread(self.parser.parse, frame, objects)
         except AssistdError as exc:
             log.warning("no observation after the failed robot phase", error=str(exc))
             return None
@@ -154,7 +154,7 @@ class RobotPhase:
     async def _dry_run(self, grounder: Grounder, plan: Plan, objects: ObjectMap) -> ActResult:
         """``arm.kind = "none"``: ground (every check runs) and log the motions, move nothing."""
         try:
-            grounded = await event_work(grounder.ground, plan, objects)
+            grounded = await asyncio.to_thread(grounder.ground, plan, objects)
         except GroundingError as exc:
             outcome = Outcome(verified=False, attempts=0, failure="Grounding", detail=exc.reason)
             return ActResult(outcome, dry_run=True)

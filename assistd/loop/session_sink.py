@@ -17,7 +17,6 @@ from assistd.session.event_dir import write_event_dir, write_plan_records
 from assistd.session.recorder import SessionRecorder
 from assistd.storage import check_free, recording, write_image, write_json
 from assistd.types import Decision, Event
-from assistd.worker_thread import event_work
 
 log = get_logger("assistd.session")
 
@@ -40,7 +39,7 @@ class SessionEventSink:
                 folder = self.recorder.event_dir(event.event_id)
                 write_event_dir(folder, event, payload, save_depth=self.save_depth)
 
-        await event_work(write)  # the images' encoders: with the rest of the event's work
+        await asyncio.to_thread(write)
 
     async def plan(self, event_id: str, result: PlanResult) -> None:
         def write() -> None:
@@ -62,7 +61,7 @@ class SessionEventSink:
             if result.verify_frame is not None:
                 write_image(folder / layout.VERIFY_IMAGE, result.verify_frame.color)
 
-        await event_work(write)
+        await asyncio.to_thread(write)
 
     async def decision(self, decision: Decision) -> None:
         await self.recorder.arecord_decision(decision)

@@ -17,7 +17,6 @@ from typing import Protocol
 
 from assistd.logs import get_logger
 from assistd.types import Frame, ObjectMap
-from assistd.worker_thread import event_work
 
 log = get_logger("assistd.perception.lookahead")
 
@@ -27,7 +26,7 @@ class Parser(Protocol):
 
 
 class Lookahead:
-    """One parse ahead of the controller, on the event-work thread."""
+    """One parse ahead of the controller, in the event loop's worker threads."""
 
     def __init__(self, parser: Parser) -> None:
         self.parser = parser
@@ -40,9 +39,10 @@ class Lookahead:
         """Start parsing ``frame`` (called from the event loop); a repeat is a no-op."""
         if self._holds(frame, previous):
             return
+        loop = asyncio.get_running_loop()
         # An executor future, not a task: an unused prefetch left behind at shutdown is not
         # a task the loop must wait for, only a thread finishing a parse.
-        future = event_work(self.parser.parse, frame, previous)
+        future = loop.run_in_executor(None, self.parser.parse, frame, previous)
         future.add_done_callback(_retrieve)
         self._key, self._future = (frame.frame_number, previous), future
 
@@ -54,7 +54,7 @@ class Lookahead:
             self.hits += 1
             return await asyncio.shield(future)
         self.misses += 1
-        return await event_work(self.parser.parse, frame, previous)
+        return await asyncio.to_thread(self.parser.parse, frame, previous)
 
     def _holds(self, frame: Frame, previous: ObjectMap | None) -> bool:
         """A prefetch is in hand for this very frame on this very previous map."""

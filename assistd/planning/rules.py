@@ -40,6 +40,7 @@ get the same decision (the mode is still recorded with it).
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import math
 import time
@@ -64,7 +65,6 @@ from assistd.types import (
     WaitAction,
     WaitCode,
 )
-from assistd.worker_thread import event_work
 
 log = get_logger("assistd.planning.rules")
 
@@ -326,7 +326,7 @@ class RulesPlanner:
         start = time.monotonic()
         try:
             # Off the event loop: validation grounds the plan (inverse kinematics, ~15 ms).
-            plan, validation = await event_work(self._decide_checked, request)
+            plan, validation = await asyncio.to_thread(self._decide_checked, request)
             answer = plan.model_dump_json()
             accepted, reason = (
                 validation.plan,

@@ -43,7 +43,6 @@ from assistd.planning.validate import (
     with_legacy_wait_codes,
 )
 from assistd.planning.vlm import ChatClient, ChatReply, Clock, Sleep, keep_text
-from assistd.worker_thread import event_work
 
 log = get_logger("assistd.planning.vlm_planner")
 
@@ -218,7 +217,7 @@ class VlmPlanner:
                 # Off the event loop: validation grounds the plan (inverse kinematics).
                 content = reply.content or ""
                 answer = legacy_answer(content, request.event_id) if self._legacy_waits else content
-                validation = await event_work(
+                validation = await asyncio.to_thread(
                     validate_plan,
                     answer,
                     request.event.object_map,

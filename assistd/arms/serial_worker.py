@@ -1,23 +1,13 @@
-"""Single daemon threads that run calls in order: one per arm's serial port, one for event work.
+"""One daemon thread for every call to the arm's serial port, and the loop-side bound of a call.
 
-* pymycobot's calls block; running them in turn on one thread keeps the event loop free and
-  two commands off the wire at once (see docs/mycobot.md).
-* Each event's heavy work (parsing, grounding, planning's checks, encoding and writing the
-  event's files) runs on one process-wide thread, :func:`event_work`. glibc gives every thread
-  that allocates a heap (arena) of its own and returns little of a heap's peak; spread over
-  the event loop's default pool, an event's full-size masks and images left that peak in each
-  of its threads in turn (+25 MB over a soak). The per-frame calls (capture, the monitor)
-  stay on the default pool: their frames come from :mod:`assistd.frame_pool`.
-
-Daemon threads, so a call wedged in the kernel cannot hang the daemon's exit.
+pymycobot's calls block; running them in turn on one thread keeps the event loop free and two
+commands off the wire at once (see docs/mycobot.md). A daemon thread, so a call wedged in the
+kernel cannot hang the daemon's exit.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextvars
-import functools
-import os
 import queue
 import threading
 from collections.abc import Callable
@@ -28,7 +18,7 @@ P = ParamSpec("P")
 T = TypeVar("T")
 
 
-class WorkerThread(Executor):
+class SerialWorker(Executor):
     """A single daemon thread that runs submitted calls one at a time, in order.
 
     Not a ThreadPoolExecutor: its workers are joined at interpreter exit, so one serial call
@@ -36,7 +26,6 @@ class WorkerThread(Executor):
     """
 
     def __init__(self, name: str) -> None:
-        self.name = name
         self._queue: queue.SimpleQueue[
             tuple[Future[Any], Callable[..., Any], tuple[Any, ...], dict[str, Any]] | None
         ] = queue.SimpleQueue()
@@ -50,7 +39,7 @@ class WorkerThread(Executor):
     def submit(self, fn: Callable[P, T], /, *args: P.args, **kwargs: P.kwargs) -> Future[T]:
         with self._lock:
             if self._shut:
-                raise RuntimeError(f"worker thread {self.name!r} is shut down")
+                raise RuntimeError("the serial worker is shut down")
             future: Future[T] = Future()
             self._queue.put((future, fn, args, kwargs))
             return future
@@ -113,23 +102,3 @@ async def bounded(future: asyncio.Future[T], timeout: float) -> T:
         future.cancel()
         raise asyncio.TimeoutError
     return future.result()
-
-
-_event_worker: tuple[int, WorkerThread] | None = None
-_event_worker_lock = threading.Lock()
-
-
-def event_worker() -> WorkerThread:
-    """The process's event-work thread, started on first use (again in a forked child)."""
-    global _event_worker
-    with _event_worker_lock:
-        if _event_worker is None or _event_worker[0] != os.getpid():
-            _event_worker = (os.getpid(), WorkerThread("assistd-event-work"))
-        return _event_worker[1]
-
-
-def event_work(fn: Callable[P, T], /, *args: P.args, **kwargs: P.kwargs) -> asyncio.Future[T]:
-    """Run ``fn`` on the event-work thread, in the caller's context (its log bindings), as
-    ``asyncio.to_thread`` does on the default pool; await the returned future."""
-    call = functools.partial(contextvars.copy_context().run, fn, *args, **kwargs)
-    return asyncio.get_running_loop().run_in_executor(event_worker(), call)
