@@ -10,7 +10,9 @@ speed, and the recorded rate as a camera delivers:
 2. **the daemon**: the pipeline of ``assistd replay REC --speed S --planner none`` — capture,
    monitor, state.
 
-Ours per frame is (2) minus (1) at the same pace. The four runs are repeated ``runs`` times,
+Ours per frame is (2) minus (1) at the same pace, two ways: the whole process's CPU, and only
+its Python threads' (:mod:`assistd.bench.thread_cpu`), which leaves out the SDK's own playback
+threads, the largest and noisiest share of both runs. The four runs are repeated ``runs`` times,
 interleaved, and the median difference is the figure (the machine's speed drifts between
 runs). The monitor's share is timed on its worker thread's own CPU clock, frame by frame. What
 the figures mean: docs/benchmarks.md.
@@ -28,6 +30,7 @@ import numpy as np
 
 from assistd.bench.loop_probes import TriggerProbe
 from assistd.bench.sim_loop import load_1min, machine, work_dir
+from assistd.bench.thread_cpu import ThreadCpu
 from assistd.config import Config, RecordingCamera
 from assistd.errors import EndOfStream
 from assistd.geometry.calibration import load_for_run
@@ -65,17 +68,18 @@ async def sdk_alone(recording: Path, *, real_time: bool) -> dict[str, Any]:
     source = RealSenseSource(RecordingCamera(path=recording, real_time=real_time))
     cpu, wall = process_cpu_s(), time.monotonic()
     frames = 0
-    await source.start()
-    try:
-        while True:
-            try:
-                await source.read()
-            except EndOfStream:
-                break
-            frames += 1
-    finally:
-        await source.stop()
-    figures = _figures(frames, process_cpu_s() - cpu, time.monotonic() - wall)
+    with ThreadCpu() as threads:
+        await source.start()
+        try:
+            while True:
+                try:
+                    await source.read()
+                except EndOfStream:
+                    break
+                frames += 1
+        finally:
+            await source.stop()
+    figures = _figures(frames, process_cpu_s() - cpu, time.monotonic() - wall, threads)
     figures["buffers_allocated"] = _allocated(source)
     return figures
 
@@ -94,8 +98,11 @@ async def daemon(config: Config, recording: Path, *, real_time: bool) -> dict[st
     feed = TimedFeed(open_trigger(cfg, calibration=calibration))
     pipeline = build_pipeline(cfg, None, trigger=feed, calibration=calibration, log_every_s=1e9)
     cpu, wall = process_cpu_s(), time.monotonic()
-    code = await pipeline.run()
-    figures = _figures(pipeline.stats.frames, process_cpu_s() - cpu, time.monotonic() - wall)
+    with ThreadCpu() as threads:
+        code = await pipeline.run()
+    figures = _figures(
+        pipeline.stats.frames, process_cpu_s() - cpu, time.monotonic() - wall, threads
+    )
     monitor = np.asarray(feed.cpu_s) * 1000.0
     source = pipeline.source
     figures.update(
@@ -111,13 +118,21 @@ async def daemon(config: Config, recording: Path, *, real_time: bool) -> dict[st
     return figures
 
 
-def _figures(frames: int, cpu_s: float, wall_s: float) -> dict[str, Any]:
+def _figures(frames: int, cpu_s: float, wall_s: float, threads: ThreadCpu) -> dict[str, Any]:
+    by_kind = threads.seconds()
+
+    def per_frame(seconds: float | None) -> float | None:
+        return round(1000.0 * seconds / frames, 3) if frames and seconds is not None else None
+
     return {
         "frames": frames,
         "cpu_s": round(cpu_s, 3),
         "wall_s": round(wall_s, 3),
-        "cpu_ms_per_frame": round(1000.0 * cpu_s / frames, 3) if frames else None,
+        "cpu_ms_per_frame": per_frame(cpu_s),
         "fps": round(frames / wall_s, 1) if wall_s > 0 else None,
+        "python_threads_cpu_s": by_kind["python"],
+        "native_threads_cpu_s": by_kind["native"],
+        "python_threads_ms_per_frame": per_frame(by_kind["python"]),
     }
 
 
@@ -145,10 +160,12 @@ async def bench_frames(
             for pace, real_time in (("max_speed", False), ("real_time", True)):
                 sdk = await sdk_alone(recording, real_time=real_time)
                 run = await daemon(config, recording, real_time=real_time)
-                if sdk["cpu_ms_per_frame"] is not None and run["cpu_ms_per_frame"] is not None:
-                    run["ours_ms_per_frame"] = round(
-                        run["cpu_ms_per_frame"] - sdk["cpu_ms_per_frame"], 3
-                    )
+                for mine, theirs in (
+                    ("ours_ms_per_frame", "cpu_ms_per_frame"),
+                    ("ours_python_threads_ms_per_frame", "python_threads_ms_per_frame"),
+                ):
+                    if sdk[theirs] is not None and run[theirs] is not None:
+                        run[mine] = round(run[theirs] - sdk[theirs], 3)
                 paces[pace].append({"sdk_alone": sdk, "daemon": run})
     return {
         "recording": str(recording) if source == "recording" else source,
@@ -170,5 +187,8 @@ def _summary(pairs: list[dict[str, Any]]) -> dict[str, Any]:
         "sdk_ms_per_frame": median([p["sdk_alone"]["cpu_ms_per_frame"] for p in pairs]),
         "daemon_ms_per_frame": median([p["daemon"]["cpu_ms_per_frame"] for p in pairs]),
         "ours_ms_per_frame": median([p["daemon"].get("ours_ms_per_frame") for p in pairs]),
+        "ours_python_threads_ms_per_frame": median(
+            [p["daemon"].get("ours_python_threads_ms_per_frame") for p in pairs]
+        ),
         "monitor_ms_mean": median([p["daemon"]["monitor_cpu_ms"]["mean"] for p in pairs]),
     }

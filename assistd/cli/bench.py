@@ -344,7 +344,12 @@ def bench_frames_cmd(
 
 
 def format_frames(r: dict[str, Any]) -> str:
-    """`bench frames`: the SDK's CPU per frame, the daemon's, and ours (the difference)."""
+    """`bench frames`: the SDK's CPU per frame, the daemon's, and ours (the difference, of the
+    whole process's CPU and of its Python threads')."""
+
+    def each(pace: dict[str, Any], key: str) -> str:
+        return ", ".join(str(p["daemon"].get(key)) for p in pace["runs"])
+
     lines = [f"recording: {r['recording']}"]
     for key, name in (("max_speed", "max speed"), ("real_time", "real time")):
         pace = r[key]
@@ -353,10 +358,11 @@ def format_frames(r: dict[str, Any]) -> str:
             f"{name}, median of {len(pace['runs'])}: SDK alone {pace['sdk_ms_per_frame']} ms, "
             f"daemon {pace['daemon_ms_per_frame']} ms CPU per frame, ours "
             f"{pace['ours_ms_per_frame']} ms (target ≤ {r['target_ours_ms_per_frame']} ms; "
-            f"each run {', '.join(str(p['daemon'].get('ours_ms_per_frame')) for p in pace['runs'])}"
-            f"); monitor {pace['monitor_ms_mean']} ms; {last['frames']} frames at "
-            f"{last['fps']} frames/s, {last['events']} events, {last['buffers_allocated']} "
-            "frame buffers"
+            f"each run {each(pace, 'ours_ms_per_frame')}), ours on Python's threads "
+            f"{pace['ours_python_threads_ms_per_frame']} ms (each run "
+            f"{each(pace, 'ours_python_threads_ms_per_frame')}); monitor "
+            f"{pace['monitor_ms_mean']} ms; {last['frames']} frames at {last['fps']} frames/s, "
+            f"{last['events']} events, {last['buffers_allocated']} frame buffers"
         )
     return "\n".join(lines)
 
