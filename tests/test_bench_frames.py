@@ -3,8 +3,9 @@ played back by the real pyrealsense2, alone and through the daemon's replay pipe
 
 The figures themselves are CPU times and are not asserted (speed is the bench's to report,
 not a test's); what is checked is that each run saw every recorded frame, that "ours" is the
-daemon's CPU less the SDK's (of the whole process and of its Python threads), that the threads'
-kernel clocks add up to the process's, and that the monitor was timed on every frame.
+daemon's CPU less the SDK's (of the whole process, and by thread with the SDK's playback left
+out), that the threads' kernel clocks add up to the process's, and that the monitor was timed
+on every frame.
 """
 
 from __future__ import annotations
@@ -41,14 +42,18 @@ async def test_each_run_sees_every_frame_and_ours_is_the_difference_at_one_pace(
             assert run["ours_ms_per_frame"] == pytest.approx(
                 run["cpu_ms_per_frame"] - sdk["cpu_ms_per_frame"], abs=0.002
             )
-            assert run["ours_python_threads_ms_per_frame"] == pytest.approx(
-                run["python_threads_ms_per_frame"] - sdk["python_threads_ms_per_frame"], abs=0.002
+            assert run["ours_by_thread_ms_per_frame"] == pytest.approx(
+                run["own_threads_ms_per_frame"] - sdk["own_threads_ms_per_frame"], abs=0.002
             )
             for figures in (sdk, run):  # the threads' clocks add up to the process's
-                threads_s = figures["python_threads_cpu_s"] + figures["native_threads_cpu_s"]
+                by_kind = figures["threads_cpu_s"]
                 slack = 0.1 + 0.1 * figures["cpu_s"]
-                assert threads_s == pytest.approx(figures["cpu_s"], abs=slack)
-                assert figures["native_threads_cpu_s"] > 0  # the SDK's playback threads
+                assert sum(by_kind.values()) == pytest.approx(figures["cpu_s"], abs=slack)
+                assert by_kind["native_started"] > 0.1 * figures["cpu_s"]  # the SDK's playback
+                own = by_kind["python"] + by_kind["native_pool"]
+                assert figures["own_threads_ms_per_frame"] == pytest.approx(
+                    1000 * own / figures["frames"], abs=0.002
+                )
             assert run["monitor_cpu_ms"]["mean"] > 0
             # Frames come from the source's pool: a few buffers, not one per frame.
             assert 1 <= sdk["buffers_allocated"] <= 3
@@ -62,7 +67,7 @@ async def test_each_run_sees_every_frame_and_ours_is_the_difference_at_one_pace(
     assert result["recording"] == str(recording)
     text = format_frames(result)
     assert "SDK alone" in text and "ours" in text and "target ≤ 2.0 ms" in text
-    assert "ours on Python's threads" in text
+    assert "ours by thread (the SDK's playback left out)" in text
 
 
 def test_a_missing_recording_is_one_line(tmp_path: Path) -> None:

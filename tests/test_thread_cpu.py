@@ -1,6 +1,7 @@
 """Per-thread CPU from the kernel's clocks: a busy Python thread counts as Python's, OpenCV's
-own worker threads (native, started by the C++ library) as native. Nothing is mocked; the
-clocks are the kernel's (/proc/self/task)."""
+own worker threads (native, started by the C++ library before the block) as a native pool. The
+SDK's playback threads, started inside a run, are checked in test_bench_frames. Nothing is
+mocked; the clocks are the kernel's (/proc/self/task)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from assistd.bench.thread_cpu import ThreadCpu, task_ticks
+from assistd.bench.thread_cpu import ThreadCpu, start_pools, task_ticks
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
 
@@ -45,7 +46,8 @@ def test_a_busy_python_thread_is_counted_as_python() -> None:
     worker.join()
     used = clocks.seconds()
     assert used["python"] is not None and 0.38 <= used["python"] <= 0.5, used
-    assert used["native"] is not None and used["native"] < 0.05, used
+    native = [used["native_pool"], used["native_started"]]
+    assert None not in native and sum(n or 0.0 for n in native) < 0.03, used
 
 
 def test_opencvs_own_threads_are_counted_as_native() -> None:
@@ -54,6 +56,7 @@ def test_opencvs_own_threads_are_counted_as_native() -> None:
     image = np.random.default_rng(0).integers(0, 255, (2000, 2000), np.uint8)
     previous = cv2.getNumThreads()
     cv2.setNumThreads(2)
+    start_pools()
     try:
         with ThreadCpu(every_s=0.05) as clocks:
             end = time.monotonic() + 1.0
@@ -62,5 +65,6 @@ def test_opencvs_own_threads_are_counted_as_native() -> None:
     finally:
         cv2.setNumThreads(previous)
     used = clocks.seconds()
-    assert used["native"] is not None and used["native"] >= 0.2, used
+    assert used["native_pool"] is not None and used["native_pool"] >= 0.2, used
     assert used["python"] is not None and used["python"] >= 0.2, used  # the calling thread
+    assert used["native_started"] is not None and used["native_started"] < 0.03, used

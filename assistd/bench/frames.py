@@ -10,9 +10,9 @@ speed, and the recorded rate as a camera delivers:
 2. **the daemon**: the pipeline of ``assistd replay REC --speed S --planner none`` — capture,
    monitor, state.
 
-Ours per frame is (2) minus (1) at the same pace, two ways: the whole process's CPU, and only
-its Python threads' (:mod:`assistd.bench.thread_cpu`), which leaves out the SDK's own playback
-threads, the largest and noisiest share of both runs. The four runs are repeated ``runs`` times,
+Ours per frame is (2) minus (1) at the same pace, two ways: the whole process's CPU, and that
+of every thread but the SDK's playback (:mod:`assistd.bench.thread_cpu`), the largest and
+noisiest share of both runs. The four runs are repeated ``runs`` times,
 interleaved, and the median difference is the figure (the machine's speed drifts between
 runs). The monitor's share is timed on its worker thread's own CPU clock, frame by frame. What
 the figures mean: docs/benchmarks.md.
@@ -30,12 +30,13 @@ import numpy as np
 
 from assistd.bench.loop_probes import TriggerProbe
 from assistd.bench.sim_loop import load_1min, machine, work_dir
-from assistd.bench.thread_cpu import ThreadCpu
+from assistd.bench.thread_cpu import ThreadCpu, start_pools
 from assistd.config import Config, RecordingCamera
 from assistd.errors import EndOfStream
 from assistd.geometry.calibration import load_for_run
 from assistd.loop.monitor_stage import Trigger, open_trigger
 from assistd.loop.pipeline import build_pipeline
+from assistd.opencv_threads import set_opencv_threads
 from assistd.sources.realsense import RealSenseSource
 from assistd.types import EventSnapshot, Frame
 
@@ -130,10 +131,15 @@ def _figures(frames: int, cpu_s: float, wall_s: float, threads: ThreadCpu) -> di
         "wall_s": round(wall_s, 3),
         "cpu_ms_per_frame": per_frame(cpu_s),
         "fps": round(frames / wall_s, 1) if wall_s > 0 else None,
-        "python_threads_cpu_s": by_kind["python"],
-        "native_threads_cpu_s": by_kind["native"],
-        "python_threads_ms_per_frame": per_frame(by_kind["python"]),
+        "threads_cpu_s": by_kind,
+        "own_threads_ms_per_frame": per_frame(_own(by_kind)),
     }
+
+
+def _own(by_kind: dict[str, float | None]) -> float | None:
+    """CPU of the threads that are not the SDK's playback: Python's and the native pools'."""
+    python, pools = by_kind["python"], by_kind["native_pool"]
+    return None if python is None or pools is None else python + pools
 
 
 async def bench_frames(
@@ -149,6 +155,8 @@ async def bench_frames(
     load = load_1min()
     config = config or Config()
     paces: dict[str, list[dict[str, Any]]] = {"max_speed": [], "real_time": []}
+    set_opencv_threads(config.perception.opencv_threads)  # as the daemon will, from the start
+    start_pools()  # before the first run: a pool is ours, a thread started in a run the SDK's
     with work_dir(out) as work:
         source = "recording"
         if recording is None:
@@ -162,7 +170,7 @@ async def bench_frames(
                 run = await daemon(config, recording, real_time=real_time)
                 for mine, theirs in (
                     ("ours_ms_per_frame", "cpu_ms_per_frame"),
-                    ("ours_python_threads_ms_per_frame", "python_threads_ms_per_frame"),
+                    ("ours_by_thread_ms_per_frame", "own_threads_ms_per_frame"),
                 ):
                     if sdk[theirs] is not None and run[theirs] is not None:
                         run[mine] = round(run[theirs] - sdk[theirs], 3)
@@ -187,8 +195,8 @@ def _summary(pairs: list[dict[str, Any]]) -> dict[str, Any]:
         "sdk_ms_per_frame": median([p["sdk_alone"]["cpu_ms_per_frame"] for p in pairs]),
         "daemon_ms_per_frame": median([p["daemon"]["cpu_ms_per_frame"] for p in pairs]),
         "ours_ms_per_frame": median([p["daemon"].get("ours_ms_per_frame") for p in pairs]),
-        "ours_python_threads_ms_per_frame": median(
-            [p["daemon"].get("ours_python_threads_ms_per_frame") for p in pairs]
+        "ours_by_thread_ms_per_frame": median(
+            [p["daemon"].get("ours_by_thread_ms_per_frame") for p in pairs]
         ),
         "monitor_ms_mean": median([p["daemon"]["monitor_cpu_ms"]["mean"] for p in pairs]),
     }

@@ -1,11 +1,14 @@
-"""CPU per thread of this process, split into Python's threads and native ones.
+"""CPU per thread of this process: Python's threads, native pools, native threads started.
 
 ``bench frames`` first took ours as the process's CPU less the SDK's, each from its own run;
-the SDK's playback threads are most of both and drift by several ms a frame between runs on a
-shared machine, which swamped a difference of ~2 ms. The kernel keeps a clock per thread
-(``/proc/self/task/TID/stat``): the threads Python knows (the loop's, its pools', the
-monitor's) are ours and the SDK's calls made on them, the others a C library's own (the SDK's
-playback, OpenCV's pool). Linux only; elsewhere the figures are None.
+the SDK's playback threads are most of both, and alone they used more CPU than under the
+daemon, which made that difference negative. The kernel keeps a clock per thread
+(``/proc/self/task/TID/stat``), and all the threads are named alike, so they are told apart by
+what Python knows and by birth: Python's threads (the loop's, its pools', the monitor's calls
+and the SDK calls made on them); native threads already running when the block began (a C
+library's pool, OpenCV's workers: :func:`start_pools` starts it first); native threads started
+inside the block (the SDK's playback, started with the source; it may outlive the source's
+stop by a moment, so lifetime's end tells nothing). Linux only; elsewhere the figures are None.
 """
 
 from __future__ import annotations
@@ -69,14 +72,19 @@ class ThreadCpu:
         self._sample()
 
     def seconds(self) -> dict[str, float | None]:
-        """``python`` and ``native`` seconds (None where the kernel's clocks are not readable)."""
+        """Seconds of ``python``, ``native_pool`` and ``native_started`` threads (None each
+        where the kernel's clocks are not readable)."""
+        kinds = ("python", "native_pool", "native_started")
         if not self.available:
-            return {"python": None, "native": None}
-        used = {"python": 0.0, "native": 0.0}
+            return dict.fromkeys(kinds)
+        used = dict.fromkeys(kinds, 0.0)
         for tid, ticks in self._last.items():
             if tid == self._sampler.native_id:
                 continue
-            kind = "python" if tid in self._python else "native"
+            if tid in self._python:
+                kind = "python"
+            else:
+                kind = "native_pool" if tid in self._start else "native_started"
             used[kind] += (ticks - self._start.get(tid, 0)) / TICKS_PER_S
         return {kind: round(value, 3) for kind, value in used.items()}
 
@@ -87,3 +95,12 @@ class ThreadCpu:
     def _sample(self) -> None:
         self._python.update(t.native_id for t in threading.enumerate() if t.native_id)
         self._last.update(task_ticks())
+
+
+def start_pools() -> None:
+    """Start OpenCV's worker pool now (its first parallel call does), so that a block measured
+    later finds it running and counts it as a pool, not as a thread started inside."""
+    import cv2
+    import numpy as np
+
+    cv2.GaussianBlur(np.zeros((1024, 1024), np.uint8), (31, 31), 0)

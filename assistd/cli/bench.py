@@ -345,7 +345,7 @@ def bench_frames_cmd(
 
 def format_frames(r: dict[str, Any]) -> str:
     """`bench frames`: the SDK's CPU per frame, the daemon's, and ours (the difference, of the
-    whole process's CPU and of its Python threads')."""
+    whole process's CPU, and by thread with the SDK's playback left out)."""
 
     def each(pace: dict[str, Any], key: str) -> str:
         return ", ".join(str(p["daemon"].get(key)) for p in pace["runs"])
@@ -358,9 +358,9 @@ def format_frames(r: dict[str, Any]) -> str:
             f"{name}, median of {len(pace['runs'])}: SDK alone {pace['sdk_ms_per_frame']} ms, "
             f"daemon {pace['daemon_ms_per_frame']} ms CPU per frame, ours "
             f"{pace['ours_ms_per_frame']} ms (target ≤ {r['target_ours_ms_per_frame']} ms; "
-            f"each run {each(pace, 'ours_ms_per_frame')}), ours on Python's threads "
-            f"{pace['ours_python_threads_ms_per_frame']} ms (each run "
-            f"{each(pace, 'ours_python_threads_ms_per_frame')}); monitor "
+            f"each run {each(pace, 'ours_ms_per_frame')}), ours by thread (the SDK's "
+            f"playback left out) {pace['ours_by_thread_ms_per_frame']} ms (each run "
+            f"{each(pace, 'ours_by_thread_ms_per_frame')}); monitor "
             f"{pace['monitor_ms_mean']} ms; {last['frames']} frames at {last['fps']} frames/s, "
             f"{last['events']} events, {last['buffers_allocated']} frame buffers"
         )
