@@ -153,6 +153,10 @@ class PerceptionConfig(Section):
     """Local parsing of I⁺: segmentation, the object map, marks, payload and symbol reading."""
 
     backend: Literal["depth", "fastsam"] = "depth"
+    opencv_threads: int = Field(default=1, ge=0, le=256)
+    """OpenCV's worker threads, for the whole daemon (the monitor's per-frame calls too); 1
+    runs each call on its caller's thread, which costs less CPU here than a pool
+    (assistd/opencv_threads.py); 0 keeps OpenCV's default, one per core."""
     weights: ConfigPath | None = None
     """FastSAM weights file (``fastsam`` backend); checked before any model is built."""
     workspace_only: bool = True

@@ -40,6 +40,7 @@ from assistd.loop.monitor_stage import (
 )
 from assistd.loop.operator import Operator
 from assistd.loop.supervisor import Crash, Stage, Supervisor
+from assistd.opencv_threads import set_opencv_threads
 from assistd.session.recorder import SessionRecorder
 from assistd.sources.base import FrameSource
 from assistd.sources.capture import capture
@@ -185,6 +186,7 @@ def build_pipeline(
     passes an instrumented monitor. ``calibration`` is read once here (unless given) and
     passed to every part that needs it.
     """
+    set_opencv_threads(config.perception.opencv_threads)
     calibration = calibration or load_for_run(config)
     rerun = _open_rerun(calibration, rerun_path) if rerun_path is not None else None
     source = source or open_source(config, calibration)
