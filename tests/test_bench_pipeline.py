@@ -86,6 +86,10 @@ async def test_bench_soak_runs_for_simulated_minutes_and_reports_memory(tmp_path
     assert rss["growth_second_half_mb"] == pytest.approx(
         rss["end_mb"] - rss["half_way_mb"], abs=0.05
     )
+    assert rss["floor_warm_mb"] <= rss["warm_mb"] and rss["floor_end_mb"] <= rss["end_mb"]
+    assert rss["floor_growth_mb"] == pytest.approx(
+        rss["floor_end_mb"] - rss["floor_warm_mb"], abs=0.05
+    )
     # Everything the pipeline started has ended.
     assert r["tasks_alive_after"] == r["tasks_alive_before"] and r["tasks_left"] == []
     assert r["threads_after"] == r["threads_before"]

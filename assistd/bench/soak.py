@@ -112,6 +112,10 @@ async def bench_soak(
     }
 
 
+FLOOR_WINDOW_MIN = 3.0
+"""Simulated minutes over which the low-water mark is taken, just after warm-up and at the end."""
+
+
 def rss_mb() -> float:
     """Resident memory of this process now (VmRSS), or its peak where /proc is missing."""
     try:
@@ -149,6 +153,11 @@ def _rss_figures(
     # Half-way between warm and the end: what still grows once start-up's caches have filled.
     half_min = (tail[0]["sim_min"] + tail[-1]["sim_min"]) / 2
     half = next(s for s in tail if s["sim_min"] >= half_min)
+    # Low-water marks: a sample taken while an event's large blocks are alive reads several
+    # MB high (docs/benchmarks.md, Memory), the lowest of a window does not.
+    window = min(FLOOR_WINDOW_MIN, (tail[-1]["sim_min"] - tail[0]["sim_min"]) / 3)
+    floor_warm = min(s["rss_mb"] for s in tail if s["sim_min"] <= tail[0]["sim_min"] + window)
+    floor_end = min(s["rss_mb"] for s in tail if s["sim_min"] >= tail[-1]["sim_min"] - window)
     return {
         "before_mb": round(before, 1),
         "first_frame_mb": samples[0]["rss_mb"],
@@ -163,5 +172,9 @@ def _rss_figures(
         "half_way_at_sim_min": half["sim_min"],
         "growth_second_half_mb": round(end - half["rss_mb"], 1),
         "trend_mb_per_30_sim_min": None if slope is None else round(30.0 * slope, 1),
+        "floor_window_sim_min": round(window, 2),
+        "floor_warm_mb": floor_warm,
+        "floor_end_mb": floor_end,
+        "floor_growth_mb": round(floor_end - floor_warm, 1),
         "samples": samples,
     }
