@@ -32,13 +32,13 @@ import numpy as np
 
 from assistd.config import CalibrationConfig, Config, MonitorConfig, SimCamera
 from assistd.errors import ConfigError, Interrupted
-from assistd.eval.trial import Mode, Region, TrialObject, TrialRecord
+from assistd.eval.trial import Region, TrialObject, TrialRecord
 from assistd.geometry.calibration import Calibration, load_from_config
 from assistd.logs import configure_logging, get_logger
 from assistd.loop.controller import ActResult, EventSink
 from assistd.loop.session_sink import SessionEventSink
 from assistd.loop.supervisor import handle_stop_signals
-from assistd.planning.base import MODES, PlannerPayload, PlanResult
+from assistd.planning.base import MODES, Mode, PlannerPayload, PlanResult
 from assistd.session.recorder import SessionRecorder
 from assistd.sim.human import HumanStyle
 from assistd.sim.render_process import RenderProcess

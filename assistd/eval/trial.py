@@ -13,10 +13,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from assistd.planning.base import Mode
 from assistd.types import Action, DecisionStatus, marking_inferred_wait_codes
 
 Region = Literal["work_area", "tray", "other"]
-Mode = Literal["proposed", "post_only", "always_on", "request_driven"]
 
 
 class TrialObject(BaseModel):
